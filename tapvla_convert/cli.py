@@ -1,0 +1,95 @@
+"""The ``tapvla`` command line: thin wrappers that parse, call the library and report.
+
+Exit codes: 0 success; 1 other tapvla error; 2 bad config or usage; 3 bad recording;
+4 workspace problem; 5 export problem; 130 interrupted. User errors print one message,
+never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import TapvlaError
+
+
+class _Group(click.Group):
+    """Turns the project's errors into a clean message and its exit code."""
+
+    def invoke(self, ctx: click.Context) -> object:
+        try:
+            return super().invoke(ctx)
+        except TapvlaError as exc:
+            click.secho(f"error: {exc}", fg="red", err=True)
+            sys.exit(exc.exit_code)
+        except KeyboardInterrupt:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="tapvla")
+def main() -> None:
+    """tapvla-convert: robot recordings with visuo-tactile fingers -> TAP-VLA annotated LeRobot datasets."""
+
+
+def _parse_intrinsics(values: tuple[str, ...]) -> dict[str, Path]:
+    out = {}
+    for v in values:
+        name, sep, file = v.partition("=")
+        if not sep or not name or not file:
+            raise click.BadParameter(f"expected CAMERA=FILE, got {v!r}", param_hint="--intrinsics")
+        out[name] = Path(file)
+    return out
+
+
+@main.command()
+@click.option("--out", "-o", type=click.Path(path_type=Path), required=True,
+              help="A folder for the recordings, or one .mcap/.bag file for a single episode.")
+@click.option("--task", "tasks", multiple=True, help="medicine, balance, gear or plug (repeatable; default: all four).")
+@click.option("--variant", "variants", multiple=True,
+              help="medicine: full/empty; balance: left/centre/right; gear, plug: default (default: all in turn).")
+@click.option("--episodes", "-n", type=int, default=1, show_default=True, help="How many recordings.")
+@click.option("--format", "fmt", type=click.Choice(["mcap", "bag"]), default="mcap", show_default=True,
+              help="ROS 2 MCAP (as ros2 bag record writes it) or ROS 1 bag.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Episode i uses seed + i; same seed, same bytes.")
+@click.option("--config", "-c", "rig_path", type=click.Path(path_type=Path, exists=True, dir_okay=False),
+              help="Rig config to record (default: the paper rig, examples/paper_rig.yaml).")
+@click.option("--time-scale", type=float, default=1.0, show_default=True,
+              help="Stretch (>1) or compress (<1) every phase of the demonstration.")
+@click.option("--franka-state", is_flag=True, help="Also publish franka_msgs/FrankaState (ROS 1 field names).")
+@click.option("--intrinsics", multiple=True, metavar="CAMERA=FILE",
+              help="camera_info YAML for a camera whose config reads a CameraInfo topic.")
+@click.option("--sheet", type=click.Path(path_type=Path, dir_okay=False),
+              help="Also write a PNG contact sheet: every view with the ground-truth sensor grid, both gels.")
+def synth(out: Path, tasks: tuple[str, ...], variants: tuple[str, ...], episodes: int, fmt: str, seed: int,
+          rig_path: Path | None, time_scale: float, franka_state: bool, intrinsics: tuple[str, ...], sheet: Path | None) -> None:
+    """Record synthetic demonstrations of the paper's tasks, with ground truth beside each file."""
+    from .synth import TASKS, synthesize
+    from .synth.sheet import contact_sheet
+
+    def report(s) -> None:  # type: ignore[no-untyped-def]
+        n = sum(s.messages.values())
+        click.echo(f"  {s.path}  {s.task}/{s.variant}  {s.duration_s:5.1f} s  {n} messages  {s.path.stat().st_size / 1e6:.1f} MB")
+
+    click.echo(f"recording {episodes} episode(s) to {out}")
+    summaries = synthesize(out, rig_path=rig_path, tasks=tasks or tuple(TASKS), variants=variants or None, episodes=episodes,
+                           fmt=fmt, seed=seed, time_scale=time_scale, franka_state=franka_state,
+                           camera_info=_parse_intrinsics(intrinsics), snapshot=sheet is not None, progress=report)
+    topics: dict[str, int] = {}
+    for s in summaries:
+        for topic, n in s.messages.items():
+            topics[topic] = topics.get(topic, 0) + n
+    total_s = sum(s.duration_s for s in summaries)
+    click.echo(f"wrote {len(summaries)} recording(s), {total_s:.1f} s in all; ground truth beside each as *.truth.npz")
+    for topic in sorted(topics):
+        click.echo(f"  {topic:45s} {topics[topic]:7d} messages")
+    if sheet is not None:
+        click.echo(f"contact sheet: {contact_sheet(summaries, sheet)}")
+
+
+if __name__ == "__main__":
+    main()

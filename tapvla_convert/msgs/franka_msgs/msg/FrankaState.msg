@@ -1,0 +1,30 @@
+# Subset of franka_msgs/FrankaState written for tapvla-convert, using franka_ros (ROS 1) field names,
+# array sizes and relative order. Matrices (O_T_EE, ...) are 4x4 column-major as libfranka stores them.
+std_msgs/Header header
+float64[6] cartesian_collision
+float64[6] cartesian_contact
+float64[7] q
+float64[7] q_d
+float64[7] dq
+float64[7] dq_d
+float64[7] tau_J
+float64[7] dtau_J
+float64[7] tau_J_d
+float64[6] K_F_ext_hat_K
+float64[6] O_F_ext_hat_K
+float64[7] tau_ext_hat_filtered
+float64 m_ee
+float64 m_load
+float64[16] O_T_EE
+float64[16] O_T_EE_d
+float64[16] F_T_EE
+float64[16] EE_T_K
+float64 time
+uint8 ROBOT_MODE_OTHER=0
+uint8 ROBOT_MODE_IDLE=1
+uint8 ROBOT_MODE_MOVE=2
+uint8 ROBOT_MODE_GUIDING=3
+uint8 ROBOT_MODE_REFLEX=4
+uint8 ROBOT_MODE_USER_STOPPED=5
+uint8 ROBOT_MODE_AUTOMATIC_ERROR_RECOVERY=6
+uint8 robot_mode
