@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from ..errors import CalibrationError
+from .transforms import invert_transform
 
 #: Points closer than this along the optical axis are treated as behind the camera.
 MIN_DEPTH_M = 1e-3
@@ -66,7 +67,7 @@ class CameraModel:
 
     def project_world(self, points_world: np.ndarray, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Project world points ``(..., 3)`` seen from a camera at ``T_world_cam`` (one 4x4 or ``(..., 4, 4)``)."""
-        T_cam_world = invert_se3(np.asarray(T_world_cam, dtype=np.float64))
+        T_cam_world = invert_transform(np.asarray(T_world_cam, dtype=np.float64))
         p = np.asarray(points_world, dtype=np.float64)
         cam = np.einsum("...ij,...j->...i", T_cam_world[..., :3, :3], p) + T_cam_world[..., :3, 3]
         return self.project(cam)
@@ -85,14 +86,3 @@ class CameraModel:
         with np.errstate(invalid="ignore"):
             return (u >= -0.5 - margin) & (u <= self.width - 0.5 + margin) & (v >= -0.5 - margin) & (v <= self.height - 0.5 + margin)
 
-
-def invert_se3(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms ``(..., 4, 4)``."""
-    R = T[..., :3, :3]
-    t = T[..., :3, 3]
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(R, -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
-    out[..., 3, 3] = 1.0
-    return out

@@ -76,11 +76,13 @@ def make_transform(rotation: np.ndarray | Sequence[float], translation: Sequence
 
 
 def invert_transform(t: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4x4 transform (``T_child_parent`` from ``T_parent_child``)."""
-    r, p = t[:3, :3], t[:3, 3]
-    inv = np.eye(4)
-    inv[:3, :3] = r.T
-    inv[:3, 3] = -r.T @ p
+    """Inverse of rigid transforms ``(..., 4, 4)`` (``T_child_parent`` from ``T_parent_child``)."""
+    t = np.asarray(t, dtype=np.float64)
+    rt = np.swapaxes(t[..., :3, :3], -1, -2)
+    inv = np.zeros_like(t)
+    inv[..., :3, :3] = rt
+    inv[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, t[..., :3, 3])
+    inv[..., 3, 3] = 1.0
     return inv
 
 

@@ -103,18 +103,23 @@ def prepare_rig(cfg: RigConfig, camera_info: dict[str, Path] | None = None, fran
 
 
 def episode_plan(tasks: Sequence[str], variants: Sequence[str] | None, episodes: int) -> list[tuple[str, str]]:
-    """(task, variant) of each episode: tasks and their variants in turn, as a demonstration set cycles them."""
-    combos = []
+    """(task, variant) of each episode: the tasks in turn, each stepping through its variants,
+    as a demonstration set interleaves them (4 episodes of all tasks = one of each task)."""
+    per_task: list[list[tuple[str, str]]] = []
     for task in tasks:
         if task not in TASKS:
             raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
-        for variant in variants or TASKS[task]:
-            if variant not in TASKS[task]:
-                raise ConfigError(f"task {task!r} has variants {', '.join(TASKS[task])}, not {variant!r}")
-            combos.append((task, variant))
-    if not combos:
-        raise ConfigError("no task variants to record")
-    return list(itertools.islice(itertools.cycle(combos), episodes))
+        chosen = [v for v in TASKS[task] if not variants or v in variants]
+        if variants and not chosen:
+            raise ConfigError(f"task {task!r} has variants {', '.join(TASKS[task])}; none of {', '.join(variants)}")
+        per_task.append([(task, v) for v in chosen])
+    if variants:
+        known = {v for vs in TASKS.values() for v in vs}
+        unknown = [v for v in variants if v not in known]
+        if unknown:
+            raise ConfigError(f"unknown variant(s) {', '.join(unknown)}; variants are {', '.join(sorted(known))}")
+    rounds = (per_task[i % len(per_task)][(i // len(per_task)) % len(per_task[i % len(per_task)])] for i in itertools.count())
+    return list(itertools.islice(rounds, episodes))
 
 
 def synthesize(out: Path, *, rig_path: Path | None = None, tasks: Sequence[str] = tuple(TASKS),

@@ -152,6 +152,9 @@ class Recorder:
 
         meta = self._meta(plan, scen, t0_ns)
         save_truth(truth_path(out), truth, meta)
+        if snapshot:  # cameras in config order, then the gels
+            names = [c.name for c in self.topics.cameras] + [f"tactile:{t.name}" for t in self.topics.tactile]
+            self._snap = {n: self._snap[n] for n in names if n in self._snap}
         return RecordingSummary(out, truth_path(out), task, variant, seed, duration, counts, self._snap if snapshot else None)
 
     # --- streams --------------------------------------------------------------------------------

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..geometry.camera import MIN_DEPTH_M, CameraModel, invert_se3
+from ..geometry.camera import MIN_DEPTH_M, CameraModel
+from ..geometry.transforms import invert_transform
 
 #: Table texture: metres covered by the texture and its resolution.
 TABLE_X = (-0.4, 1.2)
@@ -149,7 +150,7 @@ class CameraRenderer:
     def render(self, T_world_cam: np.ndarray, meshes: list[Mesh], gain: float = 1.0, tint: np.ndarray | None = None) -> np.ndarray:
         """RGB image ``(H, W, 3)`` uint8 of the table and ``meshes`` under a global light gain and colour tint."""
         img = self._background(T_world_cam)
-        T_cam_world = invert_se3(T_world_cam)
+        T_cam_world = invert_transform(T_world_cam)
         cam_pos = T_world_cam[:3, 3]
         polys: list[tuple[float, np.ndarray, tuple[int, int, int]]] = []
         for mesh in meshes:
