@@ -13,9 +13,9 @@ Two references, each independent of the flow under test:
   press, shear and twist, up to ~21 px): markers found in frame 0 (blob centroids) are
   tracked with pyramidal Lucas-Kanade (forward-backward checked); each frame's flow from
   frame 0 is sampled at the markers' rest positions and compared with their displacement
-  ("real pt"), and each pooled cell is compared with the mean displacement of the markers
-  in it ("real cell", what the annotation draws; it also carries the sampling difference
-  between a cell's pixels and its one or two markers).
+  ("real pt"), and each pooled cell is compared with the same cell of the marker
+  displacements interpolated linearly between the markers ("real cell": what the
+  annotation draws, including the plain gel between markers).
 
 Timing: one core (``cv2.setNumThreads(1)``), the whole ``shear_field`` call (resizing
 included) on real frame pairs, the best of several interleaved rounds of a median. Ingest
@@ -25,6 +25,7 @@ wants >= 100 frames/s with two tactile sensors, i.e. about 5 ms per pair.
 from __future__ import annotations
 
 import argparse
+import platform
 import statistics
 import sys
 import time
@@ -38,7 +39,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from tapvla_convert.config import FlowParams  # noqa: E402
-from tapvla_convert.geometry.sensor import SensorPlane, mean_pool, pool_cells  # noqa: E402
+from tapvla_convert.geometry.sensor import SensorPlane, mean_pool  # noqa: E402
 from tapvla_convert.synth.contact import ContactLoad, dense_displacement_px, displacement_px  # noqa: E402
 from tapvla_convert.synth.gel import GelAppearance, render_gel  # noqa: E402
 from tapvla_convert.tactile import detect_markers, sample_field, shear_field, to_gray, track_markers  # noqa: E402
@@ -124,7 +125,8 @@ class RealData:
     pos: np.ndarray  # (T, M, 2)
     valid: np.ndarray  # (T, M)
     contact: np.ndarray  # (T,) bool: some marker moved > 1 px
-    cell: np.ndarray  # (M,) flat pooling cell of each marker
+    cell_truth: list[np.ndarray | None]  # per frame: (ROWS*COLS, 2) cell means of the interpolated marker field
+    cell_mask: list[np.ndarray | None]  # per frame: (H, W) pixels inside the valid markers' hull
     lk_vs_centroid: np.ndarray  # distances (px) of tracked markers to re-detected blob centroids
 
 
@@ -143,16 +145,44 @@ def real_data(path: Path) -> RealData | None:
     pos, valid = track_markers(frames, rest)
     disp = np.linalg.norm(pos - rest, axis=-1)
     contact = np.array([(d[v] > 1.0).any() for d, v in zip(disp, valid)])
-    re, ce = pool_cells(H, ROWS), pool_cells(W, COLS)
-    r = np.searchsorted(re, np.floor(rest[:, 1] + 0.5), side="right") - 1
-    c = np.searchsorted(ce, np.floor(rest[:, 0] + 0.5), side="right") - 1
+    cell_truth: list[np.ndarray | None] = []
+    cell_mask: list[np.ndarray | None] = []
+    for t in range(len(frames)):
+        if not contact[t]:
+            cell_truth.append(None)
+            cell_mask.append(None)
+            continue
+        dense = marker_field(rest[valid[t]], (pos[t] - rest)[valid[t]])
+        mask = np.isfinite(dense[..., 0])
+        cell_truth.append(_masked_cell_means(np.where(mask[..., None], dense, 0.0), mask))
+        cell_mask.append(mask)
     checks = []
     for t in range(0, len(frames), 3):
         blobs = detect_markers(frames[t])
         if len(blobs):
             d = np.linalg.norm(pos[t][:, None] - blobs[None], axis=-1).min(axis=1)
             checks.append(d[valid[t]])
-    return RealData(frames, rest, pos, valid, contact, r * COLS + c, np.concatenate(checks))
+    return RealData(frames, rest, pos, valid, contact, cell_truth, cell_mask, np.concatenate(checks))
+
+
+def marker_field(points: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    """Marker displacements interpolated linearly (Delaunay) to every pixel; NaN outside their hull."""
+    from scipy.interpolate import LinearNDInterpolator  # bench only; not a project dependency
+
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    return LinearNDInterpolator(points, disp)(uu, vv)
+
+
+MIN_COVER = 0.75  # a cell counts when this share of its pixels lies inside the markers' hull
+
+
+def _masked_cell_means(field: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per cell: mean of ``field`` over the masked pixels, NaN where under MIN_COVER are masked."""
+    sums = mean_pool(field * mask[..., None], ROWS, COLS)
+    cover = mean_pool(mask[..., None].astype(np.float64), ROWS, COLS)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        means = sums / cover
+    return np.where(cover >= MIN_COVER, means, np.nan).reshape(-1, 2)
 
 
 def synthetic_errors(cases: list[SynthCase], flow: FlowParams) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -174,11 +204,11 @@ def real_errors(data: RealData, flow: FlowParams) -> dict[str, np.ndarray]:
         point_all.append(e)
         if data.contact[t]:
             point_contact.append(e)
-            pooled = mean_pool(field, ROWS, COLS).reshape(-1, 2)
-            for cell in np.unique(data.cell[ok]):
-                sel = ok & (data.cell == cell)
-                cell_contact.append(np.linalg.norm(pooled[cell] - disp[sel].mean(axis=0)))
-    return {"all": np.concatenate(point_all), "contact": np.concatenate(point_contact), "cell": np.asarray(cell_contact)}
+            mask = data.cell_mask[t]
+            est = _masked_cell_means(field * mask[..., None], mask)
+            err = np.linalg.norm(est - data.cell_truth[t], axis=1)
+            cell_contact.append(err[np.isfinite(err)])
+    return {"all": np.concatenate(point_all), "contact": np.concatenate(point_contact), "cell": np.concatenate(cell_contact)}
 
 
 def time_settings(pairs: list[tuple[np.ndarray, np.ndarray]], settings: dict[str, FlowParams], rounds: int) -> dict[str, float]:
@@ -202,12 +232,35 @@ def _stats(e: np.ndarray) -> str:
     return f"{e.mean():.3f} / {np.percentile(e, 95):.3f}"
 
 
+PREVIOUS = "fb w31 p7 (config default)"
+RECOMMENDED = "half w15 p5"  # the study's pick; the paragraph under "Choice" is written from the numbers
+PER_LOAD = ["fb w15 p5 (OpenCV common)", "fb w21 p7", PREVIOUS, "half w15 p5", "half w15 p7", "dis ultrafast", "dis medium"]
+
+
+@dataclass
+class Result:
+    synth: np.ndarray
+    by_load: dict[str, np.ndarray]
+    real: dict[str, np.ndarray] | None
+    ms: float
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=4, help="gel appearances (GelAppearance.varied seeds)")
     parser.add_argument("--rounds", type=int, default=5, help="timing rounds (best is kept)")
     parser.add_argument("--video", type=Path, default=REAL_AVI)
-    parser.add_argument("--out", type=Path, default=_ROOT / "docs" / "flow_parameters.md", help="markdown report ('-' for none)")
+    parser.add_argument("--out", default=str(_ROOT / "docs" / "flow_parameters.md"), help="markdown report ('-' for none)")
     args = parser.parse_args()
 
     cv2.setNumThreads(1)
@@ -222,45 +275,92 @@ def main() -> None:
             f"{int(data.valid[-1].sum())} tracks valid to the end; LK vs re-detected centroids median "
             f"{np.median(data.lk_vs_centroid):.3f} px, p95 {np.percentile(data.lk_vs_centroid, 95):.3f} px"
         )
-    pairs = [(data.frames[0], data.frames[t]) for t in range(70, 219, 5)] if data else [(c.base, c.current) for c in cases[:30]]
+    pairs = [(data.frames[0], data.frames[t]) for t in range(70, len(data.frames), 5)] if data else [(c.base, c.current) for c in cases[:30]]
     ms = time_settings(pairs, SETTINGS, args.rounds)
-    base_ms = ms["fb w31 p7 (config default)"]
 
-    header = "| setting | synthetic EPE mean / p95 (px) | real pt all mean / p95 | real pt contact mean / p95 | real cell contact mean / p95 | ms / pair (1 core) | vs default | <= 5 ms |"
-    rule = "|---|---|---|---|---|---|---|---|"
-    rows, by_load_of = [], {}
+    results: dict[str, Result] = {}
     for name, flow in SETTINGS.items():
         synth, by_load = synthetic_errors(cases, flow)
-        by_load_of[name] = by_load
-        real = real_errors(data, flow) if data else None
+        results[name] = Result(synth, by_load, real_errors(data, flow) if data else None, ms[name])
+    table = results_table(results)
+    loads = load_table(results)
+    print("\n".join(table + [""] + loads))
+    choice = choice_text(results)
+    print("\n" + choice)
+    if args.out != "-":
+        out = Path(args.out)
+        _write_doc(out, table, loads, choice, data, len(cases), args.seeds)
+        print(f"wrote {out}")
+
+
+def results_table(results: dict[str, Result]) -> list[str]:
+    base_ms = results[PREVIOUS].ms
+    rows = [
+        "| setting | synthetic EPE mean / p95 (px) | real pt all mean / p95 | real pt contact mean / p95 | real cell contact mean / p95 | ms / pair (1 core) | vs previous default | <= 5 ms |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
         cols = [
-            name,
-            _stats(synth),
-            _stats(real["all"]) if real else "-",
-            _stats(real["contact"]) if real else "-",
-            _stats(real["cell"]) if real else "-",
-            f"{ms[name]:.2f}",
-            f"{ms[name] / base_ms:.2f}x",
-            "yes" if ms[name] <= TARGET_MS else "no",
+            f"**{name}**" if name == RECOMMENDED else name,
+            _stats(r.synth),
+            _stats(r.real["all"]) if r.real else "-",
+            _stats(r.real["contact"]) if r.real else "-",
+            _stats(r.real["cell"]) if r.real else "-",
+            f"{r.ms:.2f}",
+            f"{r.ms / base_ms:.2f}x",
+            "yes" if r.ms <= TARGET_MS else "no",
         ]
         rows.append("| " + " | ".join(cols) + " |")
-        print(rows[-1], flush=True)
-
-    picked = ["fb w15 p5 (OpenCV common)", "fb w21 p7", "fb w31 p7 (config default)", "half w15 p7", "dis medium"]
-    load_names = list(synthetic_loads())
-    load_table = ["| load | " + " | ".join(picked) + " |", "|---|" + "---|" * len(picked)]
-    for load in load_names:
-        load_table.append(f"| {load} | " + " | ".join(_stats(by_load_of[p][load]) for p in picked) + " |")
-    print("\n".join(load_table))
-
-    if str(args.out) != "-":
-        _write_doc(args.out, rows, header, rule, load_table, data, len(cases), args.seeds)
-        print(f"wrote {args.out}")
+    return rows
 
 
-def _write_doc(
-    out: Path, rows: list[str], header: str, rule: str, load_table: list[str], data: RealData | None, n_cases: int, seeds: int
-) -> None:
+def load_table(results: dict[str, Result]) -> list[str]:
+    rows = ["| load | " + " | ".join(PER_LOAD) + " |", "|---|" + "---|" * len(PER_LOAD)]
+    for load in synthetic_loads():
+        rows.append(f"| {load} | " + " | ".join(_stats(results[p].by_load[load]) for p in PER_LOAD) + " |")
+    return rows
+
+
+def choice_text(results: dict[str, Result]) -> str:
+    prev, rec = results[PREVIOUS], results[RECOMMENDED]
+    fb = {n: r for n, r in results.items() if n.startswith(("fb", "half"))}
+    best_synth = min(fb, key=lambda n: fb[n].synth.mean())
+    fast_fb = [n for n, r in fb.items() if r.ms <= TARGET_MS]
+
+    def real(r: Result, key: str) -> str:
+        return _stats(r.real[key]) if r.real else "-"
+
+    return f"""\
+- **The window must match the marker spacing.** At full resolution winsize 31 (the spacing,
+  ~30.5 px) is the most accurate Farneback setting on the synthetic gel (`{best_synth}`:
+  {_stats(fb[best_synth].synth)} px); OpenCV's common winsize 15 is {fb["fb w15 p5 (OpenCV common)"].synth.mean() / prev.synth.mean():.0f}x worse
+  ({_stats(results["fb w15 p5 (OpenCV common)"].synth)} px) and 41 is worse again. Between the
+  markers the gel is plain and lit by lights fixed to the sensor, so a window that does not
+  reach the neighbouring markers pulls the flow towards zero. At half resolution the spacing
+  is ~15 px and winsize 15 is the sweet spot. poly_n 5 vs 7, 5 pyramid levels or 5 iterations
+  change nothing measurable.
+- **On the real video** every Farneback setting tracks the markers themselves equally well
+  (point errors ~{prev.real["contact"].mean() if prev.real else float("nan"):.2f} px mean in contact, about the LK reference's own
+  noise); the pooled cells, which include the plain gel between markers, separate them as
+  the synthetic gel does (winsize 15 full resolution: {real(results["fb w15 p5 (OpenCV common)"], "cell")} px).
+- **Speed.** No full-resolution Farneback meets 5 ms per pair on this machine's core
+  (previous default {prev.ms:.1f} ms); Farneback settings that do: {", ".join(f"`{n}`" for n in fast_fb) or "none"}.
+  DIS ultrafast is fastest ({results["dis ultrafast"].ms:.2f} ms) but less accurate
+  (synthetic {_stats(results["dis ultrafast"].synth)} px, real points {real(results["dis ultrafast"], "contact")} px);
+  DIS medium is both slower than half-resolution Farneback and less accurate.
+- **Default: Farneback at half resolution, winsize 15, poly_n 5, poly_sigma 1.1** (pyr_scale
+  0.5, levels 3, iterations 3), the paper's method: synthetic {_stats(rec.synth)} px (previous
+  default {_stats(prev.synth)}), real points in contact {real(rec, "contact")} px ({real(prev, "contact")}),
+  real cells {real(rec, "cell")} px ({real(prev, "cell")}), at {rec.ms:.2f} ms per pair,
+  {prev.ms / rec.ms:.1f}x faster than full resolution. The accuracy given up
+  ({rec.synth.mean() - prev.synth.mean():+.3f} px mean) is far below the shear being drawn
+  (the 95th percentile of a task's shear is several pixels).
+- **Other choices stay selectable** per sensor in the rig config: `flow: {{method: farneback,
+  winsize: 31, poly_n: 7, poly_sigma: 1.5}}` (the most accurate, ~4x slower) or
+  `flow: {{method: dis, dis_preset: ultrafast}}` (fastest)."""
+
+
+def _write_doc(out: Path, table: list[str], loads: list[str], choice: str, data: RealData | None, n_cases: int, seeds: int) -> None:
     real_line = (
         f"{len(data.frames)} frames, {len(data.rest)} markers detected in frame 0, {int(data.contact.sum())} contact frames "
         f"(some marker moved > 1 px), {int(data.valid[-1].sum())} tracks valid to the last frame. The reference itself: "
@@ -274,51 +374,54 @@ def _write_doc(
 The shear field (DESIGN.md section 2, step 1) is dense optical flow of the marker gel from
 the base image to the current one. The paper uses Farneback; the window must be about the
 marker spacing (~30 px on a GelSight Mini at 320 x 240). This page is the measurement behind
-the default `FlowParams`; rerun it with `python bench/flow_study.py` (it rewrites this file).
+the default `FlowParams`. Rerun it with `python bench/flow_study.py` (about 1.5 minutes; it
+rewrites this file).
 
 ## Method
 
 - **Synthetic gel** ({n_cases} pairs: {seeds} `GelAppearance.varied` looks x {len(synthetic_loads())} loads, sensor
-  noise on both images): shear of 0.5, 1, 2, 4 and 8 px, twist 0.05 and 0.15 rad, squeeze
-  0.04, a combined load (4 px shear + 0.1 rad twist + 0.03 squeeze), two off-centre loads and
-  two opposite contacts. Reference: the exact displacement of the renderer, mean-pooled to
-  the same 6 x 8 grid. Error: endpoint error (EPE) of each pooled cell, mean / 95th percentile.
-- **Real GelSight Mini video** (`../shared/data/real/gelsight_mini_press_shear_twist.avi`):
-  {real_line}
-  Flow from frame 0 to every frame is sampled (bilinear) at the markers' rest positions and
-  compared with their tracked displacement: *real pt* (all frames, and contact frames only).
-  *Real cell*: each pooled cell against the mean displacement of the tracked markers in it
-  (contact frames); this includes the difference between a cell's mean over all its pixels
-  and its one or two marker samples, so it bounds what the annotation shows, not the flow alone.
-- **Speed**: the whole `shear_field` call on real frame pairs, one OpenCV thread, best of
-  several rounds of the median time. Ingest wants >= 100 frames/s with two sensors on one
-  core, about 5 ms per pair. The timings are from the development machine (a shared virtual
-  Xeon); *vs default* is the ratio to the previous default measured in the same run.
+  noise on both images, 320 x 240 px, markers ~30.5 px apart): no load; shear of 0.5, 1, 2, 4
+  and 8 px; twist 0.05 and 0.15 rad; squeeze 0.04; a combined load (4 px shear + 0.1 rad
+  twist + 0.03 squeeze); an off-centre shear and an off-centre twist; two opposite contacts.
+  Reference: the renderer's exact displacement, mean-pooled to the same 6 x 8 grid. Error:
+  endpoint error (EPE) of each pooled cell, mean / 95th percentile, in pixels.
+- **Real GelSight Mini video** (`../shared/data/real/gelsight_mini_press_shear_twist.avi`,
+  MPEG-4, press + shear + twist up to ~21 px), base = frame 0. The independent reference:
+  markers detected in frame 0 (dark blobs, darkness-weighted centroids) and tracked through
+  the video with pyramidal Lucas-Kanade (frame to frame, forward-backward checked;
+  `tapvla_convert.tactile.detect_markers` / `track_markers`). {real_line}
+  *Real pt*: the flow from frame 0 sampled (bilinear) at the markers' rest positions vs their
+  tracked displacement, over all frames and over the contact frames. *Real cell*: pooled
+  cells (contact frames; cells with >= 75 % of their pixels inside the tracked markers' hull)
+  vs the same cells of the marker displacements interpolated linearly between markers;
+  this covers the plain gel between markers, which point samples do not, but the linear
+  interpolation is itself an approximation that favours smooth (large-window) fields.
+- **Speed**: the whole `shear_field` call on {len(range(70, 219, 5))} real frame pairs, one OpenCV thread
+  (`cv2.setNumThreads(1)`), best of several interleaved rounds of the median time.
+  Ingest wants >= 100 frames/s with two sensors on one core: about 5 ms per pair. Machine:
+  {_cpu()} (a shared virtual machine), OpenCV {cv2.__version__}; *vs previous default* is
+  the ratio to `fb w31 p7` timed in the same run, which carries over to other machines
+  better than the milliseconds do.
 
 Settings: `fb` = `farneback` at full resolution, `half` = `farneback_half` (flow on the image
 reduced by 2, winsize in half-resolution pixels), `wN` = winsize, `p5` / `p7` = poly_n 5
 (poly_sigma 1.1; 1.2 for the OpenCV common setting) / 7 (poly_sigma 1.5), `L5` = 5 pyramid
-levels, `it5` = 5 iterations; all others pyr_scale 0.5, levels 3, iterations 3. `dis` = OpenCV
-DIS flow with the preset named.
+levels, `it5` = 5 iterations; otherwise pyr_scale 0.5, levels 3, iterations 3. `dis` = OpenCV
+DIS flow with the preset named. Bold: the chosen default.
 
 ## Results
 
-{header}
-{rule}
-""" + "\n".join(rows) + """
+""" + "\n".join(table) + """
 
-Synthetic EPE (mean / p95, px) by load for a few settings:
+Synthetic EPE (mean / p95, px) by load:
 
-""" + "\n".join(load_table) + """
+""" + "\n".join(loads) + """
 
 ## Choice
 
-""" + CHOICE + "\n"
+""" + choice + "\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")
-
-
-CHOICE = """(filled in below from the measured table)"""
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import TapvlaError
+from .errors import RecordingError, TapvlaError
 
 
 class _Group(click.Group):
@@ -89,6 +89,79 @@ def synth(out: Path, tasks: tuple[str, ...], variants: tuple[str, ...], episodes
         click.echo(f"  {topic:45s} {topics[topic]:7d} messages")
     if sheet is not None:
         click.echo(f"contact sheet: {contact_sheet(summaries, sheet)}")
+
+
+@main.command()
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--scaffold", type=click.Path(path_type=Path, dir_okay=False),
+              help="Write a draft rig config mapping the topics found (blanks marked FILL ME).")
+def inspect(recordings: tuple[Path, ...], scaffold: Path | None) -> None:
+    """Topics, types, counts, rates, stamp offsets and gaps of recordings (.mcap, .bag, .db3, rosbag2 folders)."""
+    from .ingest import iter_recordings
+    from .inspect import format_report, inspect_recording, scaffold_config, write_scaffold
+
+    reports = []
+    for path in iter_recordings(list(recordings)):
+        report = inspect_recording(path)
+        reports.append(report)
+        click.echo(format_report(report))
+    if scaffold is not None:
+        write_scaffold(scaffold, scaffold_config(reports))
+        click.echo(f"draft rig config: {scaffold} (fill in every 'FILL ME', then check it with `tapvla ingest`)")
+
+
+@main.command()
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--config", "-c", "rig_path", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="The rig config (YAML).")
+@click.option("--workspace", "-w", "ws_root", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="Workspace folder (made if needed).")
+@click.option("--workers", type=int, default=1, show_default=True, help="Recordings processed in parallel.")
+@click.option("--force", is_flag=True, help="Redo recordings already ingested (and accept a changed rig config).")
+def ingest(recordings: tuple[Path, ...], rig_path: Path, ws_root: Path, workers: int, force: bool) -> None:
+    """Recordings -> synchronised episodes with tactile shear fields, in the workspace."""
+    from tqdm import tqdm
+
+    from .config import load_rig
+    from .ingest import ingest_job, iter_recordings, preflight, recording_ids
+    from .run import run_units
+    from .workspace import Workspace
+
+    cfg = load_rig(rig_path)
+    paths = list(iter_recordings(list(recordings)))
+    failures = preflight(paths, cfg)
+    for p, msg in failures.items():
+        click.secho(f"error: {msg}", fg="red", err=True)
+    if len(failures) == len(paths):
+        raise RecordingError(f"none of the {len(paths)} recording(s) can be ingested with {rig_path} (see above)")
+    ws = Workspace.create(ws_root, cfg, force=force)
+    todo = [p for p in paths if p not in failures]
+    ids = dict(zip(paths, recording_ids(paths)))
+    with ws.lock("ingest"):
+        jobs = [(p, ws.rig_path(), ws.root, ids[p], force) for p in todo]
+        results = [None] * len(jobs)
+        with tqdm(total=len(jobs), unit="rec", desc="ingest", disable=None) as bar:
+            for i, res in run_units(ingest_job, jobs, workers):
+                results[i] = res
+                bar.update(1)
+    rows = [r for r in results if r is not None]
+    _ingest_summary(rows, failures)
+    if failures or any(r.status == "failed" for r in rows):
+        sys.exit(RecordingError.exit_code)
+
+
+def _ingest_summary(results: list, failures: dict) -> None:  # type: ignore[type-arg]
+    click.echo(f"{'recording':40s} {'status':8s} {'episodes':>8s} {'frames':>7s}  dropped frames")
+    for r in results:
+        dropped = ", ".join(f"{k}: {v}" for k, v in sorted(r.dropped.items())) or "-"
+        click.echo(f"{r.recording_id:40s} {r.status:8s} {len(r.episodes):8d} {r.frames:7d}  {dropped}")
+        if r.error:
+            click.secho(f"    {r.error}", fg="red")
+    for p in failures:
+        click.echo(f"{Path(p).name:40s} {'failed':8s} {0:8d} {0:7d}  (preflight, see the error above)")
+    done = [r for r in results if r.status != "failed"]
+    click.echo(f"{len(done)} of {len(results) + len(failures)} recording(s) ingested: "
+               f"{sum(len(r.episodes) for r in done)} episode(s), {sum(r.frames for r in done)} frame(s)")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,616 @@
+"""Ingest: one recording -> synchronised episodes with tactile shear fields in the workspace.
+
+Two passes over the recording keep memory flat whatever its length:
+
+1. the small streams (joint states, gripper, camera info, split markers) are decoded in
+   full, the image streams only for their stamps; the frame grid, the per-stream
+   selections and the stale frames follow from these;
+2. the image streams are decoded once more, and only the messages some kept frame
+   uses are turned into workspace rows (the recording's own JPEG bytes, raw images
+   losslessly) and, for the gels, into pooled shear, frame by frame.
+
+The unit is pure: recording + rig config + options -> workspace files and a manifest.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import pyarrow as pa
+
+from . import __version__
+from .config import RigConfig, StreamSource, ros2_type
+from .errors import RecordingError, TapvlaError
+from .geometry.calibration_io import intrinsics_from_camera_info_msg
+from .sources import open_recording
+from .sources.decode import compressed_bytes, compressed_format, decode_image, field_value
+from .sync import Selection, frame_grid, select, sort_stamps, take
+from .tactile import ShearEstimator
+from .workspace import ParquetSink, Workspace, safe_name, sha256_file, sha256_json, write_parquet
+
+STAGE = "ingest"
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+_BATCH = 32  # image rows per parquet write
+
+
+@dataclass
+class Timings:
+    """Seconds spent per phase (for the benchmark and the summary)."""
+
+    read: float = 0.0
+    decode: float = 0.0
+    flow: float = 0.0
+    write: float = 0.0
+
+    def add(self, other: Timings) -> None:
+        for k in ("read", "decode", "flow", "write"):
+            setattr(self, k, getattr(self, k) + getattr(other, k))
+
+
+@dataclass
+class EpisodeResult:
+    id: str
+    frames: int
+    task: str
+
+
+@dataclass
+class RecordingResult:
+    """What happened to one recording: ``done``, ``skipped`` (already ingested) or ``failed``."""
+
+    recording: Path
+    recording_id: str
+    status: str
+    episodes: list[EpisodeResult] = field(default_factory=list)
+    grid_frames: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    error: str | None = None
+    timings: Timings = field(default_factory=Timings)
+
+    @property
+    def frames(self) -> int:
+        return sum(e.frames for e in self.episodes)
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A configured stream to synchronise: its role name, source and whether it carries images."""
+
+    name: str
+    source: StreamSource
+    image: bool
+
+
+def streams_of(cfg: RigConfig) -> list[Stream]:
+    """Every stream the config synchronises, required for every frame."""
+    out = [Stream("joint_state", cfg.joint_state, False)]
+    for role in ("width", "command", "force"):
+        src = getattr(cfg.gripper, role)
+        if src is not None:
+            out.append(Stream(f"gripper.{role}", src, False))
+    if cfg.action.joints == "topic" and cfg.action.source is not None:
+        out.append(Stream("action", cfg.action.source, False))
+    out += [Stream(f"camera:{c.name}", c.stream, True) for c in cfg.cameras]
+    out += [Stream(f"tactile:{t.name}", t.stream, True) for t in cfg.tactile]
+    return out
+
+
+def check_topics(path: Path, topics: dict[str, Any], cfg: RigConfig) -> None:
+    """Fail before any work when the recording lacks a topic the config names, or has it with another type."""
+    wanted: dict[str, tuple[str, str]] = {s.source.topic: (s.name, s.source.ros2_type) for s in streams_of(cfg)}
+    for cam in cfg.cameras:
+        if cam.camera_info_topic:
+            wanted[cam.camera_info_topic] = (f"camera:{cam.name} intrinsics", "sensor_msgs/msg/CameraInfo")
+    if cfg.split is not None:
+        wanted[cfg.split.topic] = ("split", ros2_type(cfg.split.type) if cfg.split.type else "")
+    problems = []
+    for topic, (role, msgtype) in sorted(wanted.items()):
+        info = topics.get(topic)
+        if info is None:
+            problems.append(f"topic {topic} ({role}) is missing")
+        elif msgtype and info.msgtype != msgtype:
+            problems.append(f"topic {topic} ({role}) has type {info.msgtype}, the config expects {msgtype}")
+        elif info.count == 0:
+            problems.append(f"topic {topic} ({role}) has no messages")
+    if problems:
+        have = "\n".join(f"    {t}  [{topics[t].msgtype}, {topics[t].count} messages]" for t in sorted(topics))
+        raise RecordingError(f"{path}: " + "; ".join(problems) + f".\n  The recording has:\n{have}")
+
+
+# --------------------------------------------------------------------------- values of small streams
+
+def _joint_values(msg: object, src: StreamSource, joints: tuple[str, ...], where: str) -> np.ndarray:
+    values = np.asarray(field_value(msg, src.field or "position", where), dtype=np.float64).ravel()
+    if src.ros2_type == "sensor_msgs/msg/JointState":
+        names = list(getattr(msg, "name"))
+        wanted = src.names or joints
+        try:
+            idx = [names.index(j) for j in wanted]
+        except ValueError:
+            missing = [j for j in wanted if j not in names]
+            raise RecordingError(f"{where}: joints {', '.join(missing)} are not in the message (it has {', '.join(names)})") from None
+        if values.size < len(names):
+            raise RecordingError(f"{where}: {src.field or 'position'} has {values.size} values for {len(names)} joint names")
+        return values[idx]
+    n = len(joints)
+    if values.size < n:
+        raise RecordingError(f"{where}: field {src.field} has {values.size} values, the robot has {n} arm joints")
+    return values[:n]
+
+
+def _scalar_value(msg: object, src: StreamSource, where: str) -> float:
+    default = "position" if src.ros2_type == "sensor_msgs/msg/JointState" else "data"
+    values = np.asarray(field_value(msg, src.field or default, where), dtype=np.float64).ravel()
+    if values.size == 0:
+        raise RecordingError(f"{where}: field {src.field or default} is empty")
+    reduce = src.reduce
+    if reduce == "sum":
+        v = float(values.sum())
+    elif reduce == "mean":
+        v = float(values.mean())
+    elif reduce in ("first", "none"):
+        if reduce == "none" and values.size != 1:
+            raise RecordingError(f"{where}: field {src.field or default} has {values.size} values; set reduce: sum, mean or first")
+        v = float(values[0])
+    else:
+        raise RecordingError(f"{where}: unknown reduce {reduce!r}")
+    return v * src.scale
+
+
+def _stamp(stamp_ns: int | None, log_ns: int, src: StreamSource, where: str) -> int:
+    if src.stamp == "log":
+        return int(log_ns)
+    if stamp_ns is None:
+        raise RecordingError(f"{where}: the message has no header stamp; set stamp: log for this stream")
+    return int(stamp_ns)
+
+
+@dataclass
+class _Series:
+    """One stream's messages: stamps in log order, and values when the stream is small."""
+
+    stamps: list[int] = field(default_factory=list)
+    values: list[Any] = field(default_factory=list)
+
+    def sorted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = np.asarray(self.stamps, dtype=np.int64)
+        order = sort_stamps(s)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        return s[order], order, rank
+
+
+# --------------------------------------------------------------------------- the unit
+
+@dataclass(frozen=True)
+class IngestOptions:
+    force: bool = False
+
+
+def params_key(cfg: RigConfig) -> str:
+    """Hash of everything besides the recording that shapes the output."""
+    return sha256_json({"rig": cfg.digest(), "tool": __version__, "stage": STAGE})
+
+
+def ingest_recording(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str,
+                     options: IngestOptions = IngestOptions()) -> RecordingResult:
+    """Ingest one recording into ``ws`` (skipped when its manifest matches); errors are reported, not raised."""
+    path = Path(path)
+    result = RecordingResult(path, recording_id, "failed")
+    try:
+        key = {"recording_sha256": sha256_file(path) if path.is_file() else _dir_digest(path), "params": params_key(cfg)}
+        manifest = ws.read_manifest(STAGE, recording_id)
+        if not options.force and ws.manifest_complete(manifest, key):
+            assert manifest is not None
+            result.status = "skipped"
+            result.episodes = [EpisodeResult(e["id"], e["frames"], e["task"]) for e in manifest["episodes"]]
+            result.grid_frames = manifest.get("grid_frames", 0)
+            result.dropped = manifest.get("dropped", {})
+            return result
+        _run(path, cfg, ws, recording_id, key, result)
+        result.status = "done"
+    except TapvlaError as exc:
+        result.error = str(exc)
+    except (OSError, ValueError) as exc:  # what a damaged file makes the readers raise
+        result.error = f"{path}: {exc}"
+    return result
+
+
+def _dir_digest(path: Path) -> str:
+    return sha256_json({p.name: sha256_file(p) for p in sorted(path.iterdir()) if p.is_file()})
+
+
+def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict[str, Any], result: RecordingResult) -> None:
+    timings = result.timings
+    streams = streams_of(cfg)
+    with open_recording(path, cfg.msg_paths) as rec:
+        check_topics(path, rec.topics(), cfg)
+        metadata = rec.metadata()
+        task = cfg.task.task_for(path, metadata)
+        series, intrinsics, markers = _first_pass(rec, cfg, streams, timings)
+        plan = _plan(cfg, streams, series, markers, path)
+        result.grid_frames = plan.grid.size
+        result.dropped = plan.dropped
+        files = _second_pass(rec, cfg, ws, recording_id, streams, series, plan, task, timings)
+    episodes = [EpisodeResult(eid, n, task) for eid, n in plan.episode_sizes(recording_id)]
+    result.episodes = episodes
+    t = time.perf_counter()
+    ws.write_manifest(STAGE, recording_id, key, files, {
+        "recording": str(path), "task": task, "instruction": cfg.task.instruction(task), "fps": cfg.fps,
+        "grid_frames": int(plan.grid.size), "dropped": plan.dropped,
+        "episodes": [{"id": e.id, "frames": e.frames, "task": e.task} for e in episodes],
+        "cameras": intrinsics,
+        "tactile": {t.name: {"width": t.image_width, "height": t.image_height, "rows": t.grid_rows, "cols": t.grid_cols}
+                    for t in cfg.tactile},
+    })
+    timings.write += time.perf_counter() - t
+
+
+def _first_pass(rec: Any, cfg: RigConfig, streams: list[Stream], timings: Timings
+                ) -> tuple[dict[str, _Series], dict[str, Any], list[int]]:
+    series = {s.name: _Series() for s in streams}
+    by_topic: dict[str, list[Stream]] = defaultdict(list)
+    for s in streams:
+        by_topic[s.source.topic].append(s)
+    info_topics = {c.camera_info_topic: c.name for c in cfg.cameras if c.camera_info_topic}
+    small = sorted({s.source.topic for s in streams if not s.image} | set(info_topics) |
+                   ({cfg.split.topic} if cfg.split else set()))
+    intrinsics: dict[str, Any] = {c.name: _intrinsics_json(c.intrinsics, "file") for c in cfg.cameras if c.intrinsics}
+    markers: list[int] = []
+    t = time.perf_counter()
+    for m in rec.messages(small):
+        where = f"{rec.path} topic {m.topic} at log time {m.log_ns}"
+        if m.topic in info_topics and info_topics[m.topic] not in intrinsics:
+            intrinsics[info_topics[m.topic]] = _intrinsics_json(intrinsics_from_camera_info_msg(m.msg, where), m.topic)
+        if cfg.split is not None and m.topic == cfg.split.topic:
+            markers.append(int(m.log_ns if cfg.split.stamp == "log" else (m.stamp_ns or m.log_ns)))
+        for s in by_topic.get(m.topic, []):
+            ser = series[s.name]
+            ser.stamps.append(_stamp(m.stamp_ns, m.log_ns, s.source, where))
+            if s.name == "joint_state" or s.name == "action":
+                ser.values.append(_joint_values(m.msg, s.source, cfg.robot.arm_joints, where))
+            else:
+                ser.values.append(_scalar_value(m.msg, s.source, where))
+    image_topics = sorted({s.source.topic for s in streams if s.image})
+    header = {s.source.topic: s.source.stamp == "header" for s in streams if s.image}
+    for st in rec.stamps(image_topics, header=True):
+        for s in by_topic[st.topic]:
+            stamp = st.stamp_ns if header[st.topic] else st.log_ns
+            series[s.name].stamps.append(_stamp(stamp, st.log_ns, s.source, f"{rec.path} topic {st.topic}"))
+    timings.read += time.perf_counter() - t
+    missing = [c.name for c in cfg.cameras if c.name not in intrinsics]
+    if missing:
+        raise RecordingError(f"{rec.path}: no CameraInfo message for camera(s) {', '.join(missing)}")
+    return series, intrinsics, markers
+
+
+def _intrinsics_json(intr: Any, source: str) -> dict[str, Any]:
+    return {"width": intr.width, "height": intr.height, "K": np.asarray(intr.K).tolist(), "D": np.asarray(intr.D).tolist(),
+            "model": intr.model, "source": source}
+
+
+@dataclass
+class _Plan:
+    """The frame grid, each stream's selection, and the kept frames cut into episodes."""
+
+    grid: np.ndarray
+    selections: dict[str, Selection]
+    segments: list[np.ndarray]  # grid indices of each episode's frames
+    nexts: list[np.ndarray]  # grid index of the next kept frame of each (the action's target state)
+    dropped: dict[str, int]
+    values: dict[str, np.ndarray]
+
+    def episode_sizes(self, recording_id: str) -> list[tuple[str, int]]:
+        return [(episode_id(recording_id, j, len(self.segments)), int(seg.size)) for j, seg in enumerate(self.segments)]
+
+
+def episode_id(recording_id: str, index: int, count: int) -> str:
+    return recording_id if count == 1 else f"{recording_id}-s{index:02d}"
+
+
+def _plan(cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], markers: list[int], path: Path) -> _Plan:
+    sorted_series = {name: ser.sorted() for name, ser in series.items()}
+    empty = [name for name, (s, _, _) in sorted_series.items() if s.size == 0]
+    if empty:
+        raise RecordingError(f"{path}: stream(s) {', '.join(empty)} have no usable messages")
+    t0 = max(int(s[0]) for s, _, _ in sorted_series.values())
+    t1 = min(int(s[-1]) for s, _, _ in sorted_series.values())
+    if t1 <= t0:
+        raise RecordingError(f"{path}: the streams never overlap in time, so there is no frame where all are present")
+    grid = frame_grid(t0, t1, cfg.fps)
+    selections: dict[str, Selection] = {}
+    stale_any = np.zeros(grid.size, dtype=bool)
+    dropped: dict[str, int] = {}
+    for s in streams:
+        stamps, _, _ = sorted_series[s.name]
+        policy = s.source.policy
+        sel = select(stamps, grid, policy, int(round(s.source.tolerance_s * 1e9)))
+        selections[s.name] = sel
+        if sel.stale.any():
+            dropped[f"stale {s.name}"] = int(sel.stale.sum())
+        stale_any |= sel.stale
+    if stale_any.any() and cfg.sync.stale_policy == "fail":
+        k = int(np.argmax(stale_any))
+        bad = [s.name for s in streams if selections[s.name].stale[k]]
+        raise RecordingError(f"{path}: at {(grid[k] - t0) / 1e9:.3f} s (frame {k}) stream(s) {', '.join(bad)} are stale "
+                             "beyond their tolerance (sync.stale_policy: fail)")
+    values: dict[str, np.ndarray] = {}
+    for s in streams:
+        if not s.image:
+            _, order, _ = sorted_series[s.name]
+            values[s.name] = take(np.asarray(series[s.name].values, dtype=np.float64)[order], selections[s.name])
+    # Cut into episodes: stale frames are dropped (and, with split, end an episode); markers split too.
+    keep = ~stale_any
+    cut = np.zeros(grid.size, dtype=bool)
+    if cfg.sync.stale_policy == "split":
+        cut[1:] |= stale_any[:-1] & ~stale_any[1:]
+    for m in markers:
+        k = int(np.searchsorted(grid, m))
+        if 0 < k < grid.size:
+            cut[k] = True
+    kept = np.flatnonzero(keep)
+    segments = [seg for seg in np.split(kept, np.flatnonzero(cut[kept][1:]) + 1) if seg.size]
+    nexts = [np.append(seg[1:], seg[-1]) for seg in segments]
+    if cfg.action.joints == "delta_next":
+        # The last frame of an episode has no next state: it lends its state to the one before, then goes.
+        short = sum(1 for seg in segments if seg.size < 2)
+        if short:
+            dropped["episode shorter than 2 frames"] = short
+        nexts = [seg[1:] for seg in segments if seg.size >= 2]
+        segments = [seg[:-1] for seg in segments if seg.size >= 2]
+        if segments:
+            dropped["last frame (no next state for the action)"] = len(segments)
+    if not segments:
+        raise RecordingError(f"{path}: no frame has every stream within tolerance ({', '.join(sorted(dropped)) or 'empty grid'})")
+    return _Plan(grid, selections, segments, nexts, dropped, values)
+
+
+def _frames_table(cfg: RigConfig, plan: _Plan, j: int, eid: str, task: str,
+                  shear: dict[str, list[Any]], image_stamps: dict[str, np.ndarray]) -> pa.Table:
+    grid = plan.grid
+    seg, nxt = plan.segments[j], plan.nexts[j]
+    n_arm = len(cfg.robot.arm_joints)
+    q_all = plan.values["joint_state"]
+    q = q_all[seg]
+    cols: dict[str, pa.Array] = {
+        "episode_id": pa.array([eid] * seg.size, pa.string()),
+        "frame_index": pa.array(np.arange(seg.size, dtype=np.int64)),
+        "timestamp_ns": pa.array(grid[seg]),
+        "time_s": pa.array((grid[seg] - grid[seg[0]]) / 1e9),
+        "task": pa.array([task] * seg.size, pa.string()),
+        "instruction": pa.array([cfg.task.instruction(task)] * seg.size, pa.string()),
+        "joint_positions": _fixed(q, n_arm, pa.float64()),
+    }
+    width = plan.values.get("gripper.width")
+    command = plan.values.get("gripper.command")
+    if width is not None:
+        cols["gripper_width"] = pa.array(width[seg])
+    if command is not None:
+        cols["gripper_command"] = pa.array(command[seg])
+    grasped = _grasped(cfg, plan)
+    cols["grasped"] = pa.array(grasped[seg])
+    if cfg.action.joints == "delta_next":
+        joints_action = q_all[nxt] - q
+    elif cfg.action.joints == "topic":
+        joints_action = plan.values["action"][seg]
+    else:
+        joints_action = np.zeros((seg.size, 0))
+    parts = [joints_action]
+    if cfg.action.gripper == "command" and command is not None:
+        parts.append((command[seg] > 0.5).astype(np.float64)[:, None])
+    elif cfg.action.gripper == "width_threshold":
+        parts.append(grasped[seg].astype(np.float64)[:, None])
+    action = np.concatenate(parts, axis=1)
+    cols["action"] = _fixed(action, action.shape[1], pa.float64())
+    for name, stamps in image_stamps.items():
+        cols[f"stamp_ns.{name}"] = pa.array(stamps[seg])
+    for t in cfg.tactile:
+        pooled, resets, base_frames = shear[t.name]
+        cols[f"shear.{t.name}"] = _fixed(np.asarray(pooled, dtype=np.float32).reshape(seg.size, -1),
+                                         t.grid_rows * t.grid_cols * 2, pa.float32())
+        cols[f"base_reset.{t.name}"] = pa.array(resets, pa.bool_())
+        cols[f"base_frame.{t.name}"] = pa.array(base_frames, pa.int64())
+    return pa.table(cols)
+
+
+def _grasped(cfg: RigConfig, plan: _Plan) -> np.ndarray:
+    rule = cfg.gripper.grasped
+    return rule.grasped(plan.values[f"gripper.{rule.source}"])
+
+
+def _fixed(values: np.ndarray, size: int, typ: pa.DataType) -> pa.FixedSizeListArray:
+    flat = pa.array(np.ascontiguousarray(values).reshape(-1), typ)
+    return pa.FixedSizeListArray.from_arrays(flat, size)
+
+
+IMAGE_SCHEMA = pa.schema([("frame_index", pa.int64()), ("stamp_ns", pa.int64()), ("format", pa.string()),
+                          ("width", pa.int32()), ("height", pa.int32()), ("data", pa.binary())])
+
+
+class _ImageOut:
+    """Rows of one image stream for one episode, written in frame order as their messages arrive."""
+
+    def __init__(self, path: Path, n: int) -> None:
+        self.sink = ParquetSink(path, IMAGE_SCHEMA)
+        self.n = n
+        self.next = 0
+        self.pending: dict[int, tuple[int, str, int, int, bytes]] = {}
+        self.rows: list[tuple[int, int, str, int, int, bytes]] = []
+
+    def put(self, local: int, row: tuple[int, str, int, int, bytes]) -> list[int]:
+        """Queue a frame's row; returns the frame indices that became writable, in order."""
+        self.pending[local] = row
+        ready = []
+        while self.next in self.pending:
+            self.rows.append((self.next, *self.pending.pop(self.next)))
+            ready.append(self.next)
+            self.next += 1
+        if len(self.rows) >= _BATCH:
+            self.flush()
+        return ready
+
+    def flush(self) -> None:
+        if self.rows:
+            cols = list(zip(*self.rows))
+            self.sink.write(pa.table([pa.array(c, t) for c, t in zip(cols, IMAGE_SCHEMA.types)], schema=IMAGE_SCHEMA))
+            self.rows = []
+
+    def commit(self) -> None:
+        if self.next != self.n:
+            raise RecordingError(f"{self.sink.path.name}: {self.n - self.next} frames got no image")
+        self.flush()
+        self.sink.commit()
+
+
+def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, streams: list[Stream],
+                 series: dict[str, _Series], plan: _Plan, task: str, timings: Timings) -> list[Path]:
+    image_streams = [s for s in streams if s.image]
+    n_seg = len(plan.segments)
+    eids = [episode_id(recording_id, j, n_seg) for j in range(n_seg)]
+    # Which (episode, local frame) each message (by its log-order position per stream) feeds.
+    users: dict[str, dict[int, list[tuple[int, int]]]] = {}
+    image_stamps: dict[str, np.ndarray] = {}
+    for s in image_streams:
+        stamps_sorted, order, _ = series[s.name].sorted()
+        sel = plan.selections[s.name]
+        image_stamps[s.name.split(":", 1)[1]] = stamps_sorted[sel.index]
+        table: dict[int, list[tuple[int, int]]] = defaultdict(list)
+        for j, seg in enumerate(plan.segments):
+            for local, k in enumerate(seg):
+                table[int(order[sel.index[k]])].append((j, local))
+        users[s.name] = table
+    outs: dict[tuple[str, int], _ImageOut] = {}
+    for j, seg in enumerate(plan.segments):
+        d = ws.episode_dir(eids[j])
+        for s in image_streams:
+            kind, name = s.name.split(":", 1)
+            folder = "cameras" if kind == "camera" else "tactile"
+            outs[(s.name, j)] = _ImageOut(d / folder / f"{safe_name(name)}.parquet", seg.size)
+    grasped = _grasped(cfg, plan)
+    estimators = {t.name: ShearEstimator.from_config(t, cfg.gripper) for t in cfg.tactile}
+    shear: dict[tuple[str, int], list[list[Any]]] = {(t.name, j): [[], [], []] for t in cfg.tactile for j in range(n_seg)}
+    tactile_pending: dict[tuple[str, int], dict[int, np.ndarray]] = defaultdict(dict)
+    by_topic: dict[str, list[Stream]] = defaultdict(list)
+    for s in image_streams:
+        by_topic[s.source.topic].append(s)
+    position: dict[str, int] = defaultdict(int)
+    files: list[Path] = []
+    try:
+        t = time.perf_counter()
+        for m in rec.messages(sorted(by_topic)):
+            timings.read += time.perf_counter() - t
+            pos = position[m.topic]
+            position[m.topic] += 1
+            for s in by_topic[m.topic]:
+                targets = users[s.name].get(pos)
+                if not targets:
+                    continue
+                where = f"{rec.path} topic {m.topic} at log time {m.log_ns}"
+                td = time.perf_counter()
+                kind, name = s.name.split(":", 1)
+                stamp = int(image_stamps[name][plan.segments[targets[0][0]][targets[0][1]]])
+                rgb = None
+                if kind == "camera" and ros2_type(m.msgtype) == "sensor_msgs/msg/CompressedImage":
+                    row = (stamp, compressed_format(m.msg, where), 0, 0, compressed_bytes(m.msg, where))
+                else:
+                    rgb = decode_image(m.msg, where)
+                    fmt = "rgb8" if rgb.ndim == 3 else "mono8"
+                    row = (stamp, fmt, rgb.shape[1], rgb.shape[0], np.ascontiguousarray(rgb).tobytes())
+                timings.decode += time.perf_counter() - td
+                for j, local in targets:
+                    tw = time.perf_counter()
+                    ready = outs[(s.name, j)].put(local, row)
+                    timings.write += time.perf_counter() - tw
+                    if kind == "tactile":
+                        tactile_pending[(name, j)][local] = rgb  # type: ignore[assignment]
+                        tf = time.perf_counter()
+                        for r in ready:
+                            img = tactile_pending[(name, j)].pop(r)
+                            k = plan.segments[j][r]
+                            if r == 0:
+                                estimators[name].reset()
+                            try:
+                                step = estimators[name].step(int(plan.grid[k]), img, bool(grasped[k]))
+                            except ValueError as exc:
+                                raise RecordingError(f"{where}: {exc}") from None
+                            acc = shear[(name, j)]
+                            acc[0].append(step.pooled)
+                            acc[1].append(step.reset)
+                            base_k = int(np.searchsorted(plan.grid[plan.segments[j]], step.base_t_ns))
+                            acc[2].append(base_k)
+                        timings.flow += time.perf_counter() - tf
+            t = time.perf_counter()
+        tw = time.perf_counter()
+        for out in outs.values():
+            out.commit()
+            files.append(out.sink.path)
+        for j, seg in enumerate(plan.segments):
+            per = {tname: shear[(tname, j)] for tname in estimators}
+            path = ws.episode_dir(eids[j]) / "frames.parquet"
+            write_parquet(path, _frames_table(cfg, plan, j, eids[j], task, per, image_stamps))
+            files.append(path)
+        timings.write += time.perf_counter() - tw
+    except BaseException:
+        for out in outs.values():
+            out.sink.abort()
+        raise
+    return files
+
+
+def iter_recordings(inputs: list[Path]) -> Iterator[Path]:
+    """Recordings named directly, or found in folders (``.mcap``, ``.bag``, ``.db3`` files and rosbag2 folders)."""
+    for p in inputs:
+        p = Path(p)
+        if p.is_dir() and (p / "metadata.yaml").is_file():
+            yield p
+        elif p.is_dir():
+            found = sorted(q for q in p.rglob("*") if q.suffix in (".mcap", ".bag") and q.is_file()
+                           and not (q.parent / "metadata.yaml").is_file())
+            bag_dirs = sorted(q.parent for q in p.rglob("metadata.yaml"))
+            if not found and not bag_dirs:
+                raise RecordingError(f"{p}: no recordings (.mcap, .bag, rosbag2 folders) in this folder")
+            yield from found
+            yield from bag_dirs
+        elif p.is_file():
+            yield p
+        else:
+            raise RecordingError(f"{p}: no such file or folder")
+
+
+def recording_ids(paths: list[Path]) -> list[str]:
+    """A stable, unique, file-system-safe id per recording: its stem, disambiguated by its folder when needed."""
+    stems = [safe_name(p.stem if p.is_file() else p.name) for p in paths]
+    ids = []
+    for p, stem in zip(paths, stems):
+        if stems.count(stem) > 1:
+            stem = f"{stem}-{sha256_json(str(p.resolve()))[:8]}"
+        ids.append(stem)
+    return ids
+
+
+def ingest_job(path: Path, rig_path: Path, ws_root: Path, recording_id: str, force: bool) -> RecordingResult:
+    """The unit an executor runs: everything from picklable arguments (the config is read in the worker)."""
+    from .config import load_rig
+
+    cfg = load_rig(rig_path)
+    return ingest_recording(path, cfg, Workspace(ws_root), recording_id, IngestOptions(force=force))
+
+
+def preflight(paths: list[Path], cfg: RigConfig) -> dict[Path, str]:
+    """Open every recording and check its topics before any work: the failures, by recording."""
+    failures: dict[Path, str] = {}
+    for p in paths:
+        try:
+            with open_recording(p, cfg.msg_paths) as rec:
+                check_topics(p, rec.topics(), cfg)
+                cfg.task.task_for(p, rec.metadata())
+        except TapvlaError as exc:
+            failures[p] = str(exc)
+        except (OSError, ValueError) as exc:
+            failures[p] = f"{p}: {exc}"
+    return failures

@@ -1,0 +1,422 @@
+"""ROS 2 MCAP files, read with ``mcap`` and decoded with ``mcap-ros2-support``.
+
+Decoding, per schema:
+
+1. ``ros2msg`` schemas go to mcap-ros2-support's :class:`~mcap_ros2.decoder.DecoderFactory`.
+2. Where it cannot parse the schema (it rejects field names with upper-case letters, such as
+   franka_msgs/FrankaState's ``O_T_EE`` or ``tau_J``) or fails on a message, the schema's own
+   text is parsed by rosbags and its CDR deserialiser is used. ``ros2idl`` schemas go to
+   rosbags directly.
+3. A channel whose schema is missing or empty would decode, with mcap-ros2-support, to an
+   empty message. That is refused with a :class:`RecordingError` naming the topic and type,
+   unless the rig config's ``msg_paths`` hold the type's ``.msg`` file, which is then used.
+
+Per-topic counts and first / last log times come from the summary's message indexes, so
+listing topics does not decompress a single chunk; files without them are scanned once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message as McapMessage, MessageIndex, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+from ..errors import RecordingError
+from .base import (
+    METADATA_RECORD,
+    Message,
+    RecordingBase,
+    Stamp,
+    TopicInfo,
+    complete_store,
+    fallback_store,
+    first_field_is_header,
+    header_stamp_cdr,
+    merge_topic_info,
+    msg_texts,
+    parse_metadata_json,
+    ros2_name,
+    stock_store,
+)
+from .decode import stamp_of
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_IDL_SEPARATOR = "=" * 80 + "\n"
+# Failures the mcap library (and the struct / zstd / lz4 modules under it) raise on a bad file.
+_READ_ERRORS = (McapError, OSError, EOFError, ValueError, KeyError, IndexError, TypeError, MemoryError)
+
+
+class _Decoder(NamedTuple):
+    msgtype: str
+    decode: Callable[[bytes], object]
+    #: True: the first field is a std_msgs/Header (stamps are read without decoding); None: a
+    #: header elsewhere (decode to find it); False: no header.
+    header: bool | None
+    via: str
+
+
+class McapRecording(RecordingBase):
+    """One ``.mcap`` file. ``msg_paths``: folders of ``<pkg>/msg/<Type>.msg`` for types with empty schemas."""
+
+    kind = "MCAP"
+
+    def __init__(self, path: Path, msg_paths: Sequence[Path] = (), *, display_path: Path | None = None) -> None:
+        self.path = Path(display_path or path)
+        self.file = Path(path)
+        self.notes: list[str] = []
+        self._msg_paths = tuple(Path(p) for p in msg_paths)
+        self._msg_texts: dict[str, str] | None = None
+        self._decoders: dict[int, _Decoder] = {}
+        self._by_schema: dict[int, _Decoder] = {}
+        self._topics: dict[str, TopicInfo] | None = None
+        self._channels: dict[int, Channel] = {}
+        self._schemas: dict[int, Schema] = {}
+        self._range: tuple[int | None, int | None] = (None, None)
+        try:
+            self._stream = self.file.open("rb")
+        except OSError as exc:
+            raise RecordingError(f"{self.file}: cannot open the MCAP file: {exc.strerror or exc}") from None
+        try:
+            self._open()
+        except BaseException:
+            self._stream.close()
+            raise
+
+    # ------------------------------------------------------------------ opening
+
+    def _fail(self, what: str, exc: BaseException | None = None) -> RecordingError:
+        detail = f" ({type(exc).__name__}: {exc})" if exc is not None and str(exc) else (
+            f" ({type(exc).__name__})" if exc is not None else ""
+        )
+        return RecordingError(
+            f"{self.file}: {what}{detail}; expected a complete MCAP file (is it truncated, or still being recorded?)"
+        )
+
+    def _open(self) -> None:
+        head = self._stream.read(len(MCAP_MAGIC))
+        self._stream.seek(0)
+        if head != MCAP_MAGIC:
+            raise RecordingError(
+                f"{self.file}: not an MCAP file (it does not start with the MCAP magic bytes); "
+                "expected a ROS 2 MCAP recording"
+            )
+        try:
+            self._reader = SeekingReader(self._stream, decoder_factories=())
+            header = self._reader.get_header()
+            self.summary = self._reader.get_summary()
+        except _READ_ERRORS as exc:
+            raise self._fail("cannot read the MCAP header and summary", exc) from None
+        if header.profile not in ("ros2", ""):
+            self.notes.append(f"MCAP profile is {header.profile!r}, not 'ros2'; only ROS 2 CDR channels can be decoded")
+        if self.summary is not None:
+            self._channels = dict(self.summary.channels)
+            self._schemas = dict(self.summary.schemas)
+
+    # ------------------------------------------------------------------ listing
+
+    def topics(self) -> dict[str, TopicInfo]:
+        if self._topics is None:
+            per_channel = self._index_times() if self._indexed() else None
+            if per_channel is None:
+                per_channel = self._scan_times()
+            topics: dict[str, TopicInfo] = {}
+            for cid, channel in sorted(self._channels.items()):
+                count, first, last = per_channel.get(cid, (0, None, None))
+                info = TopicInfo(channel.topic, self._type_of(channel), count, first, last)
+                have = topics.get(channel.topic)
+                if have is not None:
+                    info = merge_topic_info(have, info)
+                topics[channel.topic] = info
+            self._topics = dict(sorted(topics.items()))
+            firsts = [i.first_log_ns for i in topics.values() if i.first_log_ns is not None]
+            lasts = [i.last_log_ns for i in topics.values() if i.last_log_ns is not None]
+            self._range = (min(firsts) if firsts else None, max(lasts) if lasts else None)
+        return self._topics
+
+    def _type_of(self, channel: Channel) -> str:
+        schema = self._schemas.get(channel.schema_id)
+        return ros2_name(schema.name) if schema is not None and schema.name else ""
+
+    def _indexed(self) -> bool:
+        s = self.summary
+        return s is not None and bool(s.chunk_indexes) and all(c.message_index_offsets for c in s.chunk_indexes)
+
+    def _index_times(self) -> dict[int, tuple[int, int | None, int | None]] | None:
+        """(count, first, last) log time per channel from the message index records after each chunk."""
+        assert self.summary is not None
+        out: dict[int, list] = {}
+        try:
+            for chunk in self.summary.chunk_indexes:
+                if not chunk.message_index_offsets:
+                    continue
+                self._stream.seek(chunk.chunk_start_offset + chunk.chunk_length)
+                block = self._stream.read(chunk.message_index_length)
+                stream = ReadDataStream(io.BytesIO(block))
+                while stream.count < len(block):
+                    opcode = stream.read1()
+                    length = stream.read8()
+                    if opcode != Opcode.MESSAGE_INDEX:
+                        stream.read(length)
+                        continue
+                    index = MessageIndex.read(stream)
+                    if not index.records:
+                        continue
+                    times = [t for t, _ in index.records]
+                    entry = out.setdefault(index.channel_id, [0, None, None])
+                    entry[0] += len(times)
+                    lo, hi = min(times), max(times)
+                    entry[1] = lo if entry[1] is None else min(entry[1], lo)
+                    entry[2] = hi if entry[2] is None else max(entry[2], hi)
+        except _READ_ERRORS:
+            return None  # a damaged index: fall back to reading the messages themselves
+        stats = self.summary.statistics
+        if stats is not None and stats.message_count != sum(v[0] for v in out.values()):
+            return None
+        return {cid: (v[0], v[1], v[2]) for cid, v in out.items()}
+
+    def _scan_times(self) -> dict[int, tuple[int, int | None, int | None]]:
+        """Read every record once (files without a summary or message indexes)."""
+        out: dict[int, list] = {}
+        self._stream.seek(0)
+        try:
+            for record in StreamReader(self._stream, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    self._schemas.setdefault(record.id, record)
+                elif isinstance(record, Channel):
+                    self._channels.setdefault(record.id, record)
+                elif isinstance(record, McapMessage):
+                    entry = out.setdefault(record.channel_id, [0, None, None])
+                    entry[0] += 1
+                    t = record.log_time
+                    entry[1] = t if entry[1] is None else min(entry[1], t)
+                    entry[2] = t if entry[2] is None else max(entry[2], t)
+        except _READ_ERRORS as exc:
+            raise self._fail("cannot read the MCAP records", exc) from None
+        return {cid: (v[0], v[1], v[2]) for cid, v in out.items()}
+
+    @property
+    def start_ns(self) -> int | None:
+        stats = self.summary.statistics if self.summary is not None else None
+        if stats is not None and stats.message_count:
+            return stats.message_start_time
+        self.topics()
+        return self._range[0]
+
+    @property
+    def end_ns(self) -> int | None:
+        stats = self.summary.statistics if self.summary is not None else None
+        if stats is not None and stats.message_count:
+            return stats.message_end_time
+        self.topics()
+        return self._range[1]
+
+    def metadata_records(self) -> dict[str, dict[str, str]]:
+        """Every MCAP metadata record, by name (``tapvla``, ``rosbag2``, ...)."""
+        try:
+            records: list[Metadata] = list(self._reader.iter_metadata())
+        except _READ_ERRORS as exc:
+            raise self._fail("cannot read the MCAP metadata records", exc) from None
+        return {r.name: dict(r.metadata) for r in records}
+
+    def metadata(self) -> dict[str, str]:
+        """The ``tapvla`` metadata record; without one, the ``/tapvla/metadata`` topic's JSON."""
+        record = self.metadata_records().get(METADATA_RECORD)
+        if record is not None:
+            return dict(record)
+        return self._metadata_from_topic()
+
+    # ------------------------------------------------------------------ decoding
+
+    def _channels_of(self, topics: list[str]) -> list[Channel]:
+        self.topics()
+        wanted = set(topics)
+        return [c for _, c in sorted(self._channels.items()) if c.topic in wanted]
+
+    def _decoder(self, channel: Channel) -> _Decoder:
+        dec = self._decoders.get(channel.id)
+        if dec is None:
+            schema = self._schemas.get(channel.schema_id)
+            key = channel.schema_id
+            dec = self._by_schema.get(key) if schema is not None and channel.message_encoding == "cdr" else None
+            if dec is None:
+                dec = self._build_decoder(channel, schema)
+                if schema is not None:
+                    self._by_schema[key] = dec
+            self._decoders[channel.id] = dec
+        return dec
+
+    def _build_decoder(self, channel: Channel, schema: Schema | None) -> _Decoder:
+        where = f"{self.path}: topic {channel.topic}"
+        if channel.message_encoding != "cdr":
+            raise RecordingError(
+                f"{where}: messages are encoded as {channel.message_encoding!r}; only ROS 2 CDR messages can be read"
+            )
+        name = ros2_name(schema.name) if schema is not None and schema.name else ""
+        text = schema.data.decode("utf-8", errors="replace") if schema is not None else ""
+        encoding = schema.encoding if schema is not None else ""
+        if not text.strip() or encoding not in ("ros2msg", "ros2idl", "omgidl"):
+            return self._decoder_from_msg_paths(where, name, encoding, text)
+        if encoding != "ros2msg":
+            return self._rosbags_decoder(where, name, text, idl=True)
+        header = self._header_layout(name, text)
+        try:
+            with contextlib.redirect_stderr(io.StringIO()):  # its parser prints the error too
+                fn = DecoderFactory().decoder_for("cdr", schema)
+        except Exception as exc:  # its parser raises NameError, ValueError, ...: any failure means "cannot"
+            note = f"{name}: mcap-ros2-support cannot parse the schema ({_first_line(exc)}); decoded with rosbags from the file's own definition"
+            if note not in self.notes:
+                self.notes.append(note)
+            return self._rosbags_decoder(where, name, text, idl=False)
+        if fn is None:
+            return self._rosbags_decoder(where, name, text, idl=False)
+        return _Decoder(name, fn, header, "mcap_ros2")
+
+    def _header_layout(self, name: str, text: str) -> bool | None:
+        try:
+            store = get_typestore(Stores.EMPTY)
+            store.register(get_types_from_msg(text, name))
+            complete_store(store, stock_store(False))
+            return first_field_is_header(store, name)
+        except Exception:
+            return None  # unknown layout: find the header by decoding
+
+    def _rosbags_decoder(self, where: str, name: str, text: str, *, idl: bool) -> _Decoder:
+        store = get_typestore(Stores.EMPTY)
+        try:
+            if idl:
+                types: dict = {}
+                if text.startswith(f"{_IDL_SEPARATOR}IDL: "):
+                    for part in text.split(_IDL_SEPARATOR)[1:]:
+                        _, body = part.split("\n", 1)
+                        types.update(get_types_from_idl(body))
+                else:
+                    types.update(get_types_from_idl(text))
+            else:
+                types = get_types_from_msg(text, name)
+            store.register(types)
+        except Exception as exc:
+            raise RecordingError(f"{where}: the message definition of {name} in the file cannot be parsed: {_first_line(exc)}") from None
+        missing = complete_store(store, stock_store(False))
+        if name not in store.fielddefs:
+            raise RecordingError(f"{where}: the file's definition does not define {name}")
+        if missing:
+            raise RecordingError(
+                f"{where}: the definition of {name} refers to {', '.join(missing)}, which the file does not define; "
+                "give their .msg files via the rig config's msg_paths"
+            )
+        return _Decoder(name, _cdr(store, name), first_field_is_header(store, name), "rosbags")
+
+    def _decoder_from_msg_paths(self, where: str, name: str, encoding: str, text: str) -> _Decoder:
+        if self._msg_texts is None:
+            self._msg_texts = msg_texts(self._msg_paths)
+        what = "has no schema" if not name else (
+            f"has an empty schema for {name}" if not text.strip() else f"has a {encoding!r} schema for {name}"
+        )
+        if not name or name not in self._msg_texts:
+            pkg, _, leaf = name.partition("/msg/")
+            expected = f"{pkg}/msg/{leaf}.msg" if name else "<pkg>/msg/<Type>.msg"
+            searched = (
+                f" (not found in msg_paths {', '.join(map(str, self._msg_paths))})" if self._msg_paths else ""
+            )
+            raise RecordingError(
+                f"{where} {what}, so its messages cannot be decoded{searched}; give the folder that holds "
+                f"{expected} via the rig config's msg_paths"
+            )
+        store = fallback_store(False, self._msg_paths)
+        self.notes.append(f"{name}: the file has no definition; used {name}.msg from msg_paths")
+        return _Decoder(name, _cdr(store, name), first_field_is_header(store, name), "rosbags")
+
+    def _decode(self, channel: Channel, dec: _Decoder, message: McapMessage) -> tuple[_Decoder, object]:
+        try:
+            return dec, dec.decode(message.data)
+        except Exception as exc:
+            where = f"{self.path}: topic {channel.topic}: message at log time {message.log_time} ns"
+            if dec.via == "mcap_ros2":
+                schema = self._schemas[channel.schema_id]
+                text = schema.data.decode("utf-8", errors="replace")
+                fallback = self._rosbags_decoder(where, dec.msgtype, text, idl=False)
+                try:
+                    msg = fallback.decode(message.data)
+                except Exception as exc2:
+                    raise RecordingError(f"{where} cannot be decoded as {dec.msgtype}: {_first_line(exc2)}") from None
+                self._decoders[channel.id] = self._by_schema[channel.schema_id] = fallback
+                self.notes.append(
+                    f"{dec.msgtype}: mcap-ros2-support failed on a message ({_first_line(exc)}); decoded with rosbags"
+                )
+                return fallback, msg
+            raise RecordingError(f"{where} cannot be decoded as {dec.msgtype}: {_first_line(exc)}") from None
+
+    def _iter(self, topics: list[str]) -> Iterator[tuple[Channel, McapMessage]]:
+        if not topics:
+            return
+        try:
+            for _, channel, message in self._reader.iter_messages(topics=topics, log_time_order=True):
+                yield channel, message
+        except _READ_ERRORS as exc:
+            raise self._fail("cannot read the MCAP messages", exc) from None
+
+    def messages(self, topics: Iterable[str]) -> Iterator[Message]:
+        """Decoded messages of ``topics`` in log-time order; definitions are checked before reading."""
+        wanted = self._wanted(topics)
+        for channel in self._channels_of(wanted):
+            self._decoder(channel)
+        return self._messages(wanted)
+
+    def _messages(self, wanted: list[str]) -> Iterator[Message]:
+        for channel, message in self._iter(wanted):
+            dec, msg = self._decode(channel, self._decoder(channel), message)
+            yield Message(channel.topic, dec.msgtype, stamp_of(msg), message.log_time, msg)
+
+    def stamps(self, topics: Iterable[str], *, header: bool = True) -> Iterator[Stamp]:
+        """Header stamp and log time of each message of ``topics``, without decoding where the layout allows."""
+        wanted = self._wanted(topics)
+        if header:
+            for channel in self._channels_of(wanted):
+                self._decoder(channel)
+        return self._stamps(wanted, header)
+
+    def _stamps(self, wanted: list[str], header: bool) -> Iterator[Stamp]:
+        for channel, message in self._iter(wanted):
+            if not header:
+                yield Stamp(channel.topic, None, message.log_time)
+                continue
+            dec = self._decoder(channel)
+            if dec.header is True:
+                stamp = header_stamp_cdr(message.data)
+            elif dec.header is None:
+                stamp = stamp_of(self._decode(channel, dec, message)[1])
+            else:
+                stamp = None
+            yield Stamp(channel.topic, stamp, message.log_time)
+
+    def close(self) -> None:
+        self._stream.close()
+
+
+def _cdr(store: Typestore, name: str) -> Callable[[bytes], object]:
+    return lambda data: store.deserialize_cdr(data, name)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def is_mcap(path: Path) -> bool:
+    try:
+        with Path(path).open("rb") as f:
+            return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except OSError:
+        return False

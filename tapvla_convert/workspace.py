@@ -1,0 +1,240 @@
+"""The workspace: the folder through which the stages hand work to each other.
+
+Layout (``schemas/workspace.schema.json`` and ``docs/workspace.md`` document it)::
+
+    workspace.json                 format version, tool version, rig digest
+    rig.yaml                       the rig config the workspace is made with
+    .lock                          held (flock) while a stage runs
+    ingest/<recording-id>.json     manifest of one ingested recording: input hash,
+                                   parameter hash, the episodes and files it made
+    episodes/<episode-id>/
+        frames.parquet             the synchronised frame table
+        cameras/<camera>.parquet   the source image of each frame, without generational loss
+        tactile/<sensor>.parquet   the tactile image of each frame, lossless
+
+Every file is written atomically (a temporary name in the same folder, then renamed);
+a manifest is written last and names the sha256 of every file it covers, so a stage
+skips work whose manifest matches its inputs and parameters, and a killed run resumes.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import re
+import shutil
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+
+from . import __version__
+from .config import RigConfig
+from .errors import WorkspaceError
+
+FORMAT_VERSION = 1
+_TMP_PREFIX = ".tmp-"
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def safe_name(name: str) -> str:
+    """A file-system-safe id: path separators, ``..`` and odd characters become ``_``."""
+    cleaned = _SAFE.sub("_", name).strip("._") or "unnamed"
+    return cleaned[:120]
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def sha256_json(data: Any) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
+
+
+def _tmp_for(path: Path) -> Path:
+    return path.with_name(f"{_TMP_PREFIX}{os.getpid()}-{path.name}")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_for(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def atomic_write_json(path: Path, data: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(data, indent=1, sort_keys=True, default=str) + "\n").encode())
+
+
+class ParquetSink:
+    """Streams record batches into a parquet file under a temporary name; ``commit`` renames it into place."""
+
+    def __init__(self, path: Path, schema: pa.Schema, compression: str = "zstd") -> None:
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = _tmp_for(path)
+        self._writer = pq.ParquetWriter(self._tmp, schema, compression=compression, write_statistics=True)
+        self.rows = 0
+
+    def write(self, table: pa.Table) -> None:
+        self._writer.write_table(table)
+        self.rows += table.num_rows
+
+    def commit(self) -> None:
+        self._writer.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        try:
+            self._writer.close()
+        finally:
+            self._tmp.unlink(missing_ok=True)
+
+
+def write_parquet(path: Path, table: pa.Table) -> None:
+    sink = ParquetSink(path, table.schema)
+    try:
+        sink.write(table)
+        sink.commit()
+    except BaseException:
+        sink.abort()
+        raise
+
+
+class Workspace:
+    """A workspace folder; open it with :meth:`create` (ingest) or :meth:`open` (later stages)."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    # --- life cycle ---------------------------------------------------------------------------
+    @classmethod
+    def create(cls, root: Path, cfg: RigConfig, force: bool = False) -> Workspace:
+        """Open ``root`` for ingest, making it if needed. A workspace made with another rig config
+        is refused unless ``force`` (which then records the new config)."""
+        ws = cls(root)
+        info_path = ws.root / "workspace.json"
+        digest = cfg.digest()
+        if info_path.is_file():
+            info = ws.info()
+            if info.get("rig_digest") != digest and not force:
+                raise WorkspaceError(
+                    f"workspace {ws.root} was made with another rig config ({info.get('rig_source')}); "
+                    "use a new workspace, or --force to redo it with this config")
+            if info.get("rig_digest") == digest:
+                return ws
+        elif ws.root.exists() and any(p for p in ws.root.iterdir() if not p.name.startswith(".")):
+            raise WorkspaceError(f"{ws.root} exists and is not a tapvla workspace (no workspace.json); give an empty or new folder")
+        ws.root.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(ws.root / "rig.yaml", yaml.safe_dump(dict(cfg.raw), sort_keys=False).encode())
+        atomic_write_json(info_path, {"format_version": FORMAT_VERSION, "tool_version": __version__,
+                                      "rig_digest": digest, "rig_source": cfg.source})
+        return ws
+
+    @classmethod
+    def open(cls, root: Path) -> Workspace:
+        ws = cls(root)
+        if not (ws.root / "workspace.json").is_file():
+            raise WorkspaceError(f"{ws.root} is not a tapvla workspace (no workspace.json); run `tapvla ingest -w {ws.root}` first")
+        info = ws.info()
+        if info.get("format_version") != FORMAT_VERSION:
+            raise WorkspaceError(f"workspace {ws.root} has format version {info.get('format_version')}; this tapvla "
+                                 f"reads version {FORMAT_VERSION}: re-ingest into a new workspace")
+        return ws
+
+    def info(self) -> dict[str, Any]:
+        try:
+            return json.loads((self.root / "workspace.json").read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise WorkspaceError(f"{self.root / 'workspace.json'} cannot be read ({exc}); the workspace is damaged") from None
+
+    @contextmanager
+    def lock(self, stage: str) -> Iterator[None]:
+        """Hold the workspace for one stage; a second run on the same workspace is refused."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        path = self.root / ".lock"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip()
+                raise WorkspaceError(f"workspace {self.root} is in use ({holder or 'another run'}); "
+                                     "wait for it to finish") from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{stage} by pid {os.getpid()}".encode(), 0)
+            self.clean_temporaries()
+            yield
+        finally:
+            os.close(fd)
+
+    def clean_temporaries(self) -> None:
+        """Remove what a killed run left half-written (temporary names only; finished files stay)."""
+        for tmp in self.root.rglob(f"{_TMP_PREFIX}*"):
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+            elif tmp.is_dir():
+                shutil.rmtree(tmp, ignore_errors=True)
+
+    # --- layout -------------------------------------------------------------------------------
+    def rig_path(self) -> Path:
+        return self.root / "rig.yaml"
+
+    def episode_dir(self, episode_id: str) -> Path:
+        return self.root / "episodes" / safe_name(episode_id)
+
+    def manifest_path(self, stage: str, unit_id: str) -> Path:
+        return self.root / stage / f"{safe_name(unit_id)}.json"
+
+    def read_manifest(self, stage: str, unit_id: str) -> dict[str, Any] | None:
+        path = self.manifest_path(stage, unit_id)
+        if not path.is_file():
+            return None
+        try:
+            return json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None  # a damaged manifest means: redo the unit
+
+    def manifest_complete(self, manifest: dict[str, Any] | None, key: dict[str, Any]) -> bool:
+        """True when ``manifest`` was made from ``key`` (input and parameter hashes) and its files are intact."""
+        if manifest is None or manifest.get("key") != key:
+            return False
+        for rel, digest in manifest.get("files", {}).items():
+            path = self.root / rel
+            if not path.is_file() or sha256_file(path) != digest:
+                return False
+        return True
+
+    def write_manifest(self, stage: str, unit_id: str, key: dict[str, Any], files: list[Path], extra: dict[str, Any]) -> None:
+        record = {"key": key, "tool_version": __version__,
+                  "files": {str(p.relative_to(self.root)): sha256_file(p) for p in sorted(files)}, **extra}
+        atomic_write_json(self.manifest_path(stage, unit_id), record)
+
+    def manifests(self, stage: str) -> list[dict[str, Any]]:
+        folder = self.root / stage
+        out = []
+        for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+            try:
+                out.append(json.loads(path.read_text()))
+            except (OSError, json.JSONDecodeError):
+                continue
+        return out
+
+    def episodes(self) -> list[str]:
+        """Ids of every ingested episode, in a stable order."""
+        return sorted(ep["id"] for m in self.manifests("ingest") for ep in m.get("episodes", []))

@@ -1,0 +1,70 @@
+"""Shared fixtures: synthetic recordings, made once per test session and cached."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from tapvla_convert.synth import FORMATS, synthesize
+from tapvla_convert.synth.recorder import RecordingSummary
+
+SynthFactory = Callable[..., RecordingSummary]
+
+
+class _BlankRenderer:
+    """Stands in for the camera renderer when only the ground truth is wanted: a black frame."""
+
+    def __init__(self, model, texture) -> None:  # noqa: ANN001 - mirrors CameraRenderer
+        self._shape = (model.height, model.width, 3)
+
+    def render(self, *args: object, **kwargs: object) -> np.ndarray:
+        return np.zeros(self._shape, np.uint8)
+
+
+def _blank_gel(app, width: int, height: int, disp_px=None, rng=None) -> np.ndarray:  # noqa: ANN001 - mirrors render_gel
+    return np.zeros((height, width, 3), np.uint8)
+
+
+@pytest.fixture(scope="session")
+def synth_recording(tmp_path_factory: pytest.TempPathFactory) -> SynthFactory:
+    """``synth_recording(task, variant, fmt="mcap", seed=0, time_scale=0.35, franka_state=False, render=True)``.
+
+    Records one demonstration with :func:`tapvla_convert.synth.synthesize` and returns its
+    summary; the same arguments return the cached recording for the rest of the session.
+    Treat the files as read-only. ``render=False`` skips drawing camera and gel pixels (the
+    images are black): the ground truth and every non-image message are those of the
+    rendered recording, at a fraction of the time, for tests that read only those.
+    """
+    root = tmp_path_factory.mktemp("synth")
+    cache: dict[tuple[object, ...], RecordingSummary] = {}
+
+    def make(task: str = "medicine", variant: str = "full", fmt: str = "mcap", seed: int = 0, time_scale: float = 0.35,
+             *, franka_state: bool = False, render: bool = True) -> RecordingSummary:
+        key = (task, variant, fmt, seed, float(time_scale), franka_state, render)
+        if key not in cache:
+            name = re.sub(r"[^A-Za-z0-9_.-]+", "_", "-".join(str(k) for k in key))
+            folder = root / name
+            folder.mkdir()
+            out = folder / f"{task}_{variant}_{seed:03d}{FORMATS[fmt]}"
+            with pytest.MonkeyPatch.context() as mp:
+                if not render:
+                    mp.setattr("tapvla_convert.synth.recorder.CameraRenderer", _BlankRenderer)
+                    mp.setattr("tapvla_convert.synth.recorder.render_gel", _blank_gel)
+                (summary,) = synthesize(out, tasks=[task], variants=[variant], fmt=fmt, seed=seed,
+                                        time_scale=time_scale, franka_state=franka_state)
+            cache[key] = summary
+        return cache[key]
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def paper_rig_geometry():  # noqa: ANN201 - a RigGeometry
+    """Geometry of the shipped paper rig, as the synthetic rig records it."""
+    from tapvla_convert.config import load_rig
+    from tapvla_convert.synth import default_rig_path, prepare_rig
+
+    return prepare_rig(load_rig(default_rig_path())).geometry
