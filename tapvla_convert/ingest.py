@@ -29,7 +29,7 @@ from .errors import RecordingError, TapvlaError
 from .geometry.calibration_io import intrinsics_from_camera_info_msg
 from .sources import open_recording
 from .sources.decode import compressed_bytes, compressed_format, decode_image, field_value
-from .sync import Selection, frame_grid, select, sort_stamps, take
+from .sync import Selection, common_span, frame_grid, select, sort_stamps, take
 from .tactile import ShearEstimator
 from .workspace import ParquetSink, Workspace, safe_name, sha256_file, sha256_json, write_parquet
 
@@ -315,13 +315,10 @@ def episode_id(recording_id: str, index: int, count: int) -> str:
 
 def _plan(cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], markers: list[int], path: Path) -> _Plan:
     sorted_series = {name: ser.sorted() for name, ser in series.items()}
-    empty = [name for name, (s, _, _) in sorted_series.items() if s.size == 0]
-    if empty:
-        raise RecordingError(f"{path}: stream(s) {', '.join(empty)} have no usable messages")
-    t0 = max(int(s[0]) for s, _, _ in sorted_series.values())
-    t1 = min(int(s[-1]) for s, _, _ in sorted_series.values())
-    if t1 <= t0:
-        raise RecordingError(f"{path}: the streams never overlap in time, so there is no frame where all are present")
+    try:
+        t0, t1 = common_span({name: s for name, (s, _, _) in sorted_series.items()})
+    except RecordingError as exc:
+        raise RecordingError(f"{path}: {exc}") from None
     grid = frame_grid(t0, t1, cfg.fps)
     selections: dict[str, Selection] = {}
     stale_any = np.zeros(grid.size, dtype=bool)

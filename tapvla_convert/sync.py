@@ -127,7 +127,3 @@ def stale_runs(stale: np.ndarray) -> list[tuple[int, int]]:
             k += 1
     return runs
 
-
-def segments(keep: np.ndarray) -> list[tuple[int, int]]:
-    """Half-open ranges of consecutive kept frames (what ``split`` turns into episodes)."""
-    return stale_runs(np.asarray(keep, dtype=bool))
