@@ -60,7 +60,7 @@ SETTINGS: dict[str, FlowParams] = {
     "fb w21 p5": replace(DEFAULT, winsize=21, poly_n=5, poly_sigma=1.1),
     "fb w21 p7": replace(DEFAULT, winsize=21),
     "fb w31 p5": replace(DEFAULT, poly_n=5, poly_sigma=1.1),
-    "fb w31 p7 (config default)": DEFAULT,
+    "fb w31 p7 (prior default)": DEFAULT,
     "fb w31 p7 L5": replace(DEFAULT, levels=5),
     "fb w31 p7 it5": replace(DEFAULT, iterations=5),
     "fb w41 p7": replace(DEFAULT, winsize=41),
@@ -232,7 +232,7 @@ def _stats(e: np.ndarray) -> str:
     return f"{e.mean():.3f} / {np.percentile(e, 95):.3f}"
 
 
-PREVIOUS = "fb w31 p7 (config default)"
+PREVIOUS = "fb w31 p7 (prior default)"
 RECOMMENDED = "half w15 p5"  # the study's pick; the paragraph under "Choice" is written from the numbers
 PER_LOAD = ["fb w15 p5 (OpenCV common)", "fb w21 p7", PREVIOUS, "half w15 p5", "half w15 p7", "dis ultrafast", "dis medium"]
 
@@ -266,6 +266,8 @@ def main() -> None:
     cv2.setNumThreads(1)
     cases = synthetic_cases(args.seeds)
     data = real_data(args.video)
+    if data is not None:
+        DATA_CELLS[:] = data.cell_truth
     print(f"synthetic: {len(cases)} pairs ({args.seeds} appearances x {len(synthetic_loads())} loads)")
     if data is None:
         print(f"real video not found at {args.video}: real columns left empty")
@@ -330,34 +332,48 @@ def choice_text(results: dict[str, Result]) -> str:
     def real(r: Result, key: str) -> str:
         return _stats(r.real[key]) if r.real else "-"
 
+    signal = ""
+    if prev.real is not None:
+        mags = np.concatenate([np.linalg.norm(c, axis=1) for c in DATA_CELLS if c is not None])
+        mags = mags[np.isfinite(mags)]
+        signal = f" (in the real video's contact frames the cells move {mags.mean():.1f} px on average, p95 {np.percentile(mags, 95):.1f} px)"
+    w15 = results["fb w15 p5 (OpenCV common)"]
     return f"""\
 - **The window must match the marker spacing.** At full resolution winsize 31 (the spacing,
   ~30.5 px) is the most accurate Farneback setting on the synthetic gel (`{best_synth}`:
-  {_stats(fb[best_synth].synth)} px); OpenCV's common winsize 15 is {fb["fb w15 p5 (OpenCV common)"].synth.mean() / prev.synth.mean():.0f}x worse
-  ({_stats(results["fb w15 p5 (OpenCV common)"].synth)} px) and 41 is worse again. Between the
-  markers the gel is plain and lit by lights fixed to the sensor, so a window that does not
-  reach the neighbouring markers pulls the flow towards zero. At half resolution the spacing
-  is ~15 px and winsize 15 is the sweet spot. poly_n 5 vs 7, 5 pyramid levels or 5 iterations
-  change nothing measurable.
-- **On the real video** every Farneback setting tracks the markers themselves equally well
+  {_stats(fb[best_synth].synth)} px; `fb w31 p7` {_stats(prev.synth)}); OpenCV's common winsize 15 is
+  {w15.synth.mean() / prev.synth.mean():.0f}x worse ({_stats(w15.synth)} px), and 21 and 41 are worse too
+  ({fb["fb w21 p7"].synth.mean():.3f}, {fb["fb w41 p7"].synth.mean():.3f} px mean). Between the markers the gel is
+  plain and lit by lights fixed to the sensor, so a window that does not reach the
+  neighbouring markers pulls the flow towards zero. At half resolution the spacing is ~15 px
+  and winsize 11 to 15 is best (11 by 0.006 px on the
+  synthetic gel, 15 on the real cells). poly_n 5 vs 7, 5 pyramid levels or 5 iterations change
+  the accuracy by less than 0.005 px; poly_n 5 is ~10 % faster, 5 iterations ~30 % slower.
+- **On the real video** every Farneback setting follows the markers themselves equally well
   (point errors ~{prev.real["contact"].mean() if prev.real else float("nan"):.2f} px mean in contact, about the LK reference's own
   noise); the pooled cells, which include the plain gel between markers, separate them as
-  the synthetic gel does (winsize 15 full resolution: {real(results["fb w15 p5 (OpenCV common)"], "cell")} px).
+  the synthetic gel does (winsize 15 at full resolution: {real(w15, "cell")} px; winsize 31:
+  {real(prev, "cell")} px). Larger windows (41, half-resolution 21) score a little better on real
+  cells and worse on the exact synthetic reference: the linear interpolation between markers
+  that the real-cell reference uses is itself smooth.
 - **Speed.** No full-resolution Farneback meets 5 ms per pair on this machine's core
   (previous default {prev.ms:.1f} ms); Farneback settings that do: {", ".join(f"`{n}`" for n in fast_fb) or "none"}.
   DIS ultrafast is fastest ({results["dis ultrafast"].ms:.2f} ms) but less accurate
   (synthetic {_stats(results["dis ultrafast"].synth)} px, real points {real(results["dis ultrafast"], "contact")} px);
   DIS medium is both slower than half-resolution Farneback and less accurate.
-- **Default: Farneback at half resolution, winsize 15, poly_n 5, poly_sigma 1.1** (pyr_scale
-  0.5, levels 3, iterations 3), the paper's method: synthetic {_stats(rec.synth)} px (previous
-  default {_stats(prev.synth)}), real points in contact {real(rec, "contact")} px ({real(prev, "contact")}),
-  real cells {real(rec, "cell")} px ({real(prev, "cell")}), at {rec.ms:.2f} ms per pair,
-  {prev.ms / rec.ms:.1f}x faster than full resolution. The accuracy given up
-  ({rec.synth.mean() - prev.synth.mean():+.3f} px mean) is far below the shear being drawn
-  (the 95th percentile of a task's shear is several pixels).
+- **Recommended default: Farneback at half resolution (`farneback_half`), winsize 15, poly_n 5,
+  poly_sigma 1.1** (pyr_scale 0.5, levels 3, iterations 3), the paper's method: synthetic
+  {_stats(rec.synth)} px (previous default {_stats(prev.synth)}), real points in contact
+  {real(rec, "contact")} px ({real(prev, "contact")}), real cells {real(rec, "cell")} px ({real(prev, "cell")}), at
+  {rec.ms:.2f} ms per pair, {prev.ms / rec.ms:.1f}x faster than the previous default. The
+  accuracy given up ({rec.synth.mean() - prev.synth.mean():+.3f} px mean) is far below the shear being
+  drawn{signal}.
 - **Other choices stay selectable** per sensor in the rig config: `flow: {{method: farneback,
-  winsize: 31, poly_n: 7, poly_sigma: 1.5}}` (the most accurate, ~4x slower) or
-  `flow: {{method: dis, dis_preset: ultrafast}}` (fastest)."""
+  scale: 1.0, winsize: 31, poly_n: 7, poly_sigma: 1.5}}` (the most accurate, ~{prev.ms / rec.ms:.0f}x slower)
+  or `flow: {{method: dis, dis_preset: ultrafast}}` (the fastest)."""
+
+
+DATA_CELLS: list[np.ndarray | None] = []  # the real video's per-frame cell references, for the summary
 
 
 def _write_doc(out: Path, table: list[str], loads: list[str], choice: str, data: RealData | None, n_cases: int, seeds: int) -> None:
@@ -407,7 +423,7 @@ Settings: `fb` = `farneback` at full resolution, `half` = `farneback_half` (flow
 reduced by 2, winsize in half-resolution pixels), `wN` = winsize, `p5` / `p7` = poly_n 5
 (poly_sigma 1.1; 1.2 for the OpenCV common setting) / 7 (poly_sigma 1.5), `L5` = 5 pyramid
 levels, `it5` = 5 iterations; otherwise pyr_scale 0.5, levels 3, iterations 3. `dis` = OpenCV
-DIS flow with the preset named. Bold: the chosen default.
+DIS flow with the preset named. Bold: the recommended default.
 
 ## Results
 

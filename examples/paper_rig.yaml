@@ -40,7 +40,7 @@ gripper:
     source: command           # command | width
     threshold: 0.5
     when: above               # grasped when the value is above (or below) the threshold
-  settle_s: 0.3               # base images are reset this long after a grasp change
+  settle_s: 0.6               # base images are reset this long after a grasp change (the squeeze has settled)
 
 cameras:
   - name: left_shoulder

@@ -28,6 +28,18 @@ def _blank_gel(app, width: int, height: int, disp_px=None, rng=None) -> np.ndarr
     return np.zeros((height, width, 3), np.uint8)
 
 
+def blank_rendering(mp: pytest.MonkeyPatch) -> None:
+    """Make the recorder skip drawing pixels: black camera and gel images, everything else as recorded."""
+    mp.setattr("tapvla_convert.synth.recorder.CameraRenderer", _BlankRenderer)
+    mp.setattr("tapvla_convert.synth.recorder.render_gel", _blank_gel)
+
+
+@pytest.fixture
+def no_rendering(monkeypatch: pytest.MonkeyPatch) -> None:
+    """For one test: recordings get black images (see ``synth_recording(render=False)``)."""
+    blank_rendering(monkeypatch)
+
+
 @pytest.fixture(scope="session")
 def synth_recording(tmp_path_factory: pytest.TempPathFactory) -> SynthFactory:
     """``synth_recording(task, variant, fmt="mcap", seed=0, time_scale=0.35, franka_state=False, render=True)``.
@@ -51,8 +63,7 @@ def synth_recording(tmp_path_factory: pytest.TempPathFactory) -> SynthFactory:
             out = folder / f"{task}_{variant}_{seed:03d}{FORMATS[fmt]}"
             with pytest.MonkeyPatch.context() as mp:
                 if not render:
-                    mp.setattr("tapvla_convert.synth.recorder.CameraRenderer", _BlankRenderer)
-                    mp.setattr("tapvla_convert.synth.recorder.render_gel", _blank_gel)
+                    blank_rendering(mp)
                 (summary,) = synthesize(out, tasks=[task], variants=[variant], fmt=fmt, seed=seed,
                                         time_scale=time_scale, franka_state=franka_state)
             cache[key] = summary

@@ -8,6 +8,7 @@ non-image messages use ``render=False`` recordings (black pixels, same truth: ch
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -174,7 +175,8 @@ def medicine_mcap(synth_recording: Callable[..., RecordingSummary]) -> Recording
 
 @pytest.fixture(scope="module")
 def medicine_bag(synth_recording: Callable[..., RecordingSummary]) -> RecordingSummary:
-    return synth_recording("medicine", "full", "bag", 0, TS)
+    # Black images (the bag writer treats image bytes alike; rendering is checked on the MCAP).
+    return synth_recording("medicine", "full", "bag", 0, TS, render=False)
 
 
 @pytest.fixture(scope="module")
@@ -186,27 +188,30 @@ def truth(medicine_mcap: RecordingSummary) -> GroundTruth:
 
 
 def check_stream_timing(msgs: Messages) -> dict[str, tuple[float, float]]:
-    """Header-stamp rate within 3 % of nominal, log time after the stamp by 1-60 ms (median). Returns them."""
+    """Header-stamp rate within 3 % of nominal, log time after the stamp by 1-60 ms (median).
+
+    Returns ``topic -> (median latency in ms, rate in Hz)`` (NaN where it does not apply).
+    """
     found = {}
-    for topic, (msgtype, rate) in TOPICS.items():
-        entries = msgs[topic]
-        logs = np.array([log for log, _, _ in entries], dtype=np.int64)
+    for topic, (_, rate) in TOPICS.items():
+        if topic == METADATA_TOPIC:
+            continue
+        logs = np.array([log for log, _, _ in msgs[topic]], dtype=np.int64)
+        assert np.all(np.diff(logs) > 0), f"{topic}: log times must increase"
+        latency = hz = float("nan")
         if topic == COMMAND_TOPIC:  # no header: the log time is all there is
             stamps = logs
-        elif topic == METADATA_TOPIC:
-            continue
         else:
-            stamps = np.array([stamp_ns(m.transforms[0] if topic == "/tf_static" else m) for _, _, m in entries], dtype=np.int64)
+            stamps = np.array([stamp_ns(m.transforms[0] if topic == "/tf_static" else m) for _, _, m in msgs[topic]])
             lag = (logs - stamps) / 1e9
             assert np.all(lag > 0), f"{topic}: log time must lag the header stamp"
-            assert 1e-3 <= np.median(lag) <= 60e-3, f"{topic}: median latency {np.median(lag) * 1e3:.2f} ms"
-            found[topic] = (float(np.median(lag)), 0.0)
-        assert np.all(np.diff(logs) > 0), f"{topic}: log times must increase"
+            latency = float(np.median(lag))
+            assert 1e-3 <= latency <= 60e-3, f"{topic}: median latency {latency * 1e3:.2f} ms"
         if rate is not None:
             assert np.all(np.diff(stamps) > 0), f"{topic}: stamps must increase"
-            measured = 1e9 / np.median(np.diff(stamps))
-            assert measured == pytest.approx(rate, rel=0.03), f"{topic}: {measured:.2f} Hz, expected {rate}"
-            found[topic] = (found.get(topic, (float("nan"), 0.0))[0], float(measured))
+            hz = float(1e9 / np.median(np.diff(stamps)))
+            assert hz == pytest.approx(rate, rel=0.03), f"{topic}: {hz:.2f} Hz, expected {rate}"
+        found[topic] = (round(latency * 1e3, 2), round(hz, 2))
     return found
 
 
@@ -216,7 +221,10 @@ def check_messages(msgs: Messages, summary: RecordingSummary) -> None:
     for topic, (msgtype, _) in TOPICS.items():
         assert {t for _, t, _ in msgs[topic]} == {msgtype}, topic
     assert {t: len(v) for t, v in msgs.items() if t != METADATA_TOPIC} == summary.messages
-    assert len(msgs[METADATA_TOPIC]) == 1
+    ((_, _, text),) = msgs[METADATA_TOPIC]
+    meta = json.loads(text.data)
+    assert (meta["task"], meta["variant"], meta["seed"]) == (summary.task, summary.variant, str(summary.seed))
+    assert meta["generator"].startswith("tapvla-convert ")
     for topic, (info_topic, encoding, width, height) in IMAGE_TOPICS.items():
         if info_topic is not None:
             infos = msgs[info_topic]
@@ -243,8 +251,7 @@ def test_mcap_reads_back_with_rosbags(medicine_mcap: RecordingSummary) -> None:
     msgs = read_rosbags(medicine_mcap.path)
     check_messages(msgs, medicine_mcap)
     timing = check_stream_timing(msgs)
-    print("\nmcap  median latency ms / rate Hz:",
-          {t.rsplit("/", 2)[-2] + "/" + t.rsplit("/", 1)[-1]: (round(lag * 1e3, 2), round(hz, 2)) for t, (lag, hz) in timing.items()})
+    print("\nmedian latency ms, rate Hz:", "; ".join(f"{t} {lat} {hz}" for t, (lat, hz) in timing.items()))
 
 
 def test_mcap_reads_back_with_mcap_ros2(medicine_mcap: RecordingSummary) -> None:
@@ -264,7 +271,7 @@ def test_mcap_reads_back_with_mcap_ros2(medicine_mcap: RecordingSummary) -> None
         assert records[METADATA_RECORD]["seed"] == "0"
         for _, channel, message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            assert message.log_time == message.publish_time
+            assert decoded is not None and message.log_time == message.publish_time
             if channel.topic == "/joint_states":
                 positions.append(np.asarray(decoded.position))
     assert counts == {**medicine_mcap.messages, METADATA_TOPIC: 1}
@@ -294,30 +301,42 @@ def test_bag_header_seq_counts_per_topic(medicine_bag: RecordingSummary) -> None
         assert seq == list(range(seq[0], seq[0] + len(seq))), topic
 
 
-def test_tf_static_holds_the_mounts(medicine_mcap: RecordingSummary, paper_rig_geometry: RigGeometry) -> None:
-    ((log, _, tf),) = read_rosbags(medicine_mcap.path)["/tf_static"]
+# Optical frames as the calibration files name them, and the gel frames the recorder publishes.
+CHILD_FRAMES = {"left_shoulder": "camera_left_color_optical_frame", "right_shoulder": "camera_right_color_optical_frame",
+                "wrist": "camera_wrist_color_optical_frame", "left": "left_gelsight", "right": "right_gelsight"}
+INFO_TOPICS = {"left_shoulder": "/camera_left/color/camera_info", "right_shoulder": "/camera_right/color/camera_info",
+               "wrist": "/camera_wrist/color/camera_info"}
+
+
+def test_static_calibration_is_published(medicine_mcap: RecordingSummary, paper_rig_geometry: RigGeometry) -> None:
+    msgs = read_rosbags(medicine_mcap.path)
+    ((log, _, tf),) = msgs["/tf_static"]
     rig = paper_rig_geometry
-    mounts = [(c.parent, c.T_parent_cam) for c in rig.cameras.values()] + [(s.link, s.T_link_sensor) for s in rig.sensors.values()]
-    got = []
+    mounts = {CHILD_FRAMES[c.name]: (c.parent, c.T_parent_cam) for c in rig.cameras.values()}
+    mounts |= {CHILD_FRAMES[s.name]: (s.link, s.T_link_sensor) for s in rig.sensors.values()}
+    assert sorted(tr.child_frame_id for tr in tf.transforms) == sorted(mounts)
     for tr in tf.transforms:
-        q = tr.transform.rotation
-        T = make_transform(quat_to_matrix([q.x, q.y, q.z, q.w]), [tr.transform.translation.x, tr.transform.translation.y,
-                                                                  tr.transform.translation.z])
-        got.append((tr.header.frame_id, tr.child_frame_id, T))
-        assert stamp_ns(tr) == stamp_ns(tf.transforms[0]) < log
-    assert len(got) == len(mounts) == 5
-    assert {(p, c) for p, c, _ in got} >= {("panda_leftfinger", "left_gelsight"), ("panda_rightfinger", "right_gelsight")}
-    for (parent, T_expected), (frame, _, T) in zip(mounts, got):  # cameras, then sensors, in config order
-        assert frame == parent
-        assert np.abs(T - T_expected).max() < 1e-9
+        parent, T_expected = mounts[tr.child_frame_id]
+        q, x = tr.transform.rotation, tr.transform.translation
+        T = make_transform(quat_to_matrix([q.x, q.y, q.z, q.w]), [x.x, x.y, x.z])
+        assert tr.header.frame_id == parent and stamp_ns(tr) < log
+        assert np.abs(T - T_expected).max() < 1e-9, tr.child_frame_id
+    for cam, topic in INFO_TOPICS.items():
+        model = rig.cameras[cam].model
+        for _, _, info in msgs[topic]:
+            assert info.header.frame_id == CHILD_FRAMES[cam] and info.distortion_model == model.model
+            assert np.array_equal(info.k, model.K.ravel()) and np.array_equal(info.d, model.D)
+            assert np.array_equal(info.p.reshape(3, 4)[:, :3], model.K)
 
 
 # --------------------------------------------------------------------------- 2. FrankaState
 
 
-def test_franka_state_matches_joint_states_and_fk(synth_recording: Callable[..., RecordingSummary],
+@pytest.mark.parametrize("fmt", ["mcap", "bag"])
+def test_franka_state_matches_joint_states_and_fk(fmt: str, synth_recording: Callable[..., RecordingSummary],
                                                   paper_rig_geometry: RigGeometry) -> None:
-    rec = synth_recording("medicine", "full", "mcap", 0, TS, franka_state=True, render=False)
+    # mcap-ros2-support cannot decode FrankaState (upper-case field names): rosbags only.
+    rec = synth_recording("medicine", "full", fmt, 0, TS, franka_state=True, render=False)
     msgs = read_rosbags(rec.path)
     assert {t for _, t, _ in msgs[FRANKA_STATE_TOPIC]} == {"franka_msgs/msg/FrankaState"}
     joints = {stamp_ns(m): np.asarray(m.position) for _, _, m in msgs["/joint_states"]}
@@ -358,11 +377,10 @@ def test_another_seed_gives_another_recording(synth_recording: Callable[..., Rec
 # Same seed, same bytes: the CLI tests below re-record the shared recordings and compare bytes.
 # This one does it in fresh processes with other hash seeds (set and dict order must not matter).
 @pytest.mark.slow
-def test_same_seed_same_bytes_across_processes(medicine_mcap: RecordingSummary, medicine_bag: RecordingSummary,
-                                               tmp_path: Path) -> None:
-    for rec, hash_seed in ((medicine_mcap, "1"), (medicine_bag, "2")):
+def test_same_seed_same_bytes_across_processes(synth_recording: Callable[..., RecordingSummary], tmp_path: Path) -> None:
+    for fmt, hash_seed in (("mcap", "1"), ("bag", "2")):
+        rec = synth_recording("medicine", "full", fmt, 0, TS)
         out = tmp_path / rec.path.name
-        fmt = "mcap" if rec.path.suffix == ".mcap" else "bag"
         subprocess.run([sys.executable, "-m", "tapvla_convert.cli", "synth", "--task", "medicine", "--variant", "full",
                         "--format", fmt, "--seed", "0", "--time-scale", str(TS), "--out", str(out)],
                        check=True, capture_output=True, env={**os.environ, "PYTHONHASHSEED": hash_seed})
@@ -377,9 +395,11 @@ def test_grid_pixels_are_the_projected_sensor_grid(truth: GroundTruth, paper_rig
     # Independent route to the pixels: the ground truth stores the sensor poses at joint and
     # tactile stamps, not at camera stamps. But the demonstration is a deterministic function
     # of (task, variant, seed, time scale), so plan it again and evaluate the joints at the
-    # camera stamps (stamps are rounded to 1 ns: < 1e-6 px of motion). The poses then come
-    # from the project's FK, the pixels from its own distortion model (the recorder used
-    # OpenCV's projectPoints); the stored camera poses and sensor poses are checked too.
+    # camera stamps. The poses then come from the project's FK, the pixels from its own
+    # distortion model (the recorder used OpenCV's projectPoints); the stored camera and
+    # sensor poses are checked against the replanned ones too. Stamps are rounded to 1 ns:
+    # the hand moves < 1e-9 m in that time, < 1e-6 px in the shoulder views (the wrist view
+    # moves with the hand, so there only the gripper width matters).
     rig = paper_rig_geometry
     m = truth.meta
     scen = Scenario(rig, plan_episode(rig, m["task"], m["variant"], m["seed"], TS))
@@ -392,12 +412,12 @@ def test_grid_pixels_are_the_projected_sensor_grid(truth: GroundTruth, paper_rig
     at_joints = rig.poses(truth["joint/q"], truth["joint/width"])
     for sensor in SENSORS:
         assert np.abs(at_joints[f"sensor:{sensor}"] - truth[f"joint/T_world_{sensor}"]).max() < 1e-12
-    worst = 0.0
+    worst: dict[str, float] = {}
     for cam in CAMERAS:
         t = (truth[f"camera/{cam}/t_ns"] - m["t0_ns"]) / 1e9
         poses = rig.poses(scen.joint_positions(t), scen.gripper_width(t))
-        T_cam = truth[f"camera/{cam}/T_world_cam"]
-        assert np.abs(poses[f"camera:{cam}"] - T_cam).max() < 1e-9
+        T_cam = poses[f"camera:{cam}"]
+        assert np.abs(T_cam - truth[f"camera/{cam}/T_world_cam"]).max() < 1e-9
         model = rig.cameras[cam].model
         for sensor, s in rig.sensors.items():
             uv, front = project_sensor_points(rig.cameras[cam], T_cam, poses[f"sensor:{sensor}"], s.grid_points().reshape(-1, 3))
@@ -405,11 +425,11 @@ def test_grid_pixels_are_the_projected_sensor_grid(truth: GroundTruth, paper_rig
             stored = truth[f"camera/{cam}/grid_px/{sensor}"]
             assert np.array_equal(np.isnan(stored[..., 0]), ~front.reshape(t.size, s.rows, s.cols))
             err = np.nanmax(np.abs(stored - uv))
-            worst = max(worst, float(err))
+            worst[f"{cam}/{sensor}"] = float(err)
             assert err < 1e-6, f"{cam}/{sensor}: {err} px"
             visible = np.isfinite(uv).all(axis=-1) & model.in_image(uv)
             assert np.array_equal(truth[f"camera/{cam}/grid_visible/{sensor}"], visible)
-    print(f"\ngrid_px vs own projection: max {worst:.2e} px")
+    print("\ngrid_px vs own projection, max px:", {k: f"{v:.1e}" for k, v in worst.items()})
 
 
 def test_pooled_shear_is_the_mean_pooled_dense_field(truth: GroundTruth, paper_rig_geometry: RigGeometry) -> None:
@@ -574,8 +594,8 @@ def test_untouched_gels_are_at_rest(truth: GroundTruth, synth_recording: Callabl
 def test_command_switches_after_the_recorded_change(medicine_mcap: RecordingSummary, truth: GroundTruth) -> None:
     m = truth.meta
     change = truth["command/change_ns"]
-    expected = m["t0_ns"] + np.round(np.array([m["phase_start_s"]["close"], m["phase_start_s"]["open"]]) * 1e9)
-    assert np.array_equal(change, expected.astype(np.int64))
+    expected = m["t0_ns"] + np.round(np.array([m["phase_start_s"]["close"], m["phase_start_s"]["open"]]) * 1e9).astype(np.int64)
+    assert np.array_equal(change, expected)
     cmds = read_rosbags(medicine_mcap.path)[COMMAND_TOPIC]
     log = np.array([t for t, _, _ in cmds])
     value = np.array([c.data for _, _, c in cmds])
@@ -630,9 +650,13 @@ def expected_sheet_shape(rig: RigGeometry) -> tuple[int, int, int]:
     return (26 + ROW_HEIGHT, sum(tiles), 3)
 
 
-@pytest.mark.parametrize("fmt", ["mcap", "bag"])
-def test_cli_synth_records_the_same_bytes_as_the_library(fmt: str, tmp_path: Path, synth_recording: Callable[..., RecordingSummary],
+@pytest.mark.parametrize(("fmt", "render"), [("mcap", True), ("bag", False)], ids=["mcap", "bag-blank-images"])
+def test_cli_synth_records_the_same_bytes_as_the_library(fmt: str, render: bool, tmp_path: Path, request: pytest.FixtureRequest,
+                                                         synth_recording: Callable[..., RecordingSummary],
                                                          paper_rig_geometry: RigGeometry) -> None:
+    lib = synth_recording("medicine", "full", fmt, 0, TS, render=render)
+    if not render:  # the bag writer, without the cost of drawing the pixels a second time
+        request.getfixturevalue("no_rendering")
     out = tmp_path / f"run.{fmt}"
     args = ["synth", "--task", "medicine", "--variant", "full", "--format", fmt, "--out", str(out),
             "--seed", "0", "--time-scale", str(TS)]
@@ -644,7 +668,6 @@ def test_cli_synth_records_the_same_bytes_as_the_library(fmt: str, tmp_path: Pat
     truth_file = tmp_path / f"run.{fmt}.truth.npz"
     assert out.is_file() and truth_file.is_file()
     # Same seed, same bytes (a second run in this process, through another entry point).
-    lib = synth_recording("medicine", "full", fmt, 0, TS)
     assert out.read_bytes() == lib.path.read_bytes()
     assert truth_file.read_bytes() == lib.truth.read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, truth_file.name] + (["sheet.png"] if fmt == "mcap" else []))

@@ -84,6 +84,8 @@ def recording_kind(path: Path) -> str:
     if head.startswith(ROS1_MAGIC[:8]):
         if not head.startswith(ROS1_MAGIC[:13]):
             raise RecordingError(f"{path}: a ROS bag of a version other than 2.0 ({head[:12]!r}); only v2.0 bags are supported")
+        if path.suffix != ".bag":
+            raise RecordingError(f"{path}: a ROS 1 bag, but named {path.suffix or 'without extension'}; rename it to *.bag")
         return "bag"
     if head.startswith(SQLITE_MAGIC):
         if path.suffix != ".db3":

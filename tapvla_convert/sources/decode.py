@@ -266,12 +266,3 @@ def _decode_compressed(msg: object, where: str) -> np.ndarray:
     if image.shape[2] == 4:
         return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
     raise RecordingError(f"{_at(where)}CompressedImage has {image.shape[2]} channels; expected 1, 3 or 4")
-
-
-def image_shape(msg: object, where: str = "") -> tuple[int, int, int]:
-    """(height, width, channels) of an image message; decodes a compressed one's header only if cheap."""
-    if is_raw_image(msg):
-        spec = RAW_ENCODINGS.get(str(msg.encoding).strip().lower())  # type: ignore[attr-defined]
-        return int(msg.height), int(msg.width), spec[0] if spec else 0  # type: ignore[attr-defined]
-    image = decode_image(msg, where)
-    return image.shape[0], image.shape[1], 1 if image.ndim == 2 else image.shape[2]

@@ -46,7 +46,6 @@ from .base import (
     header_stamp_cdr,
     merge_topic_info,
     msg_texts,
-    parse_metadata_json,
     ros2_name,
     stock_store,
 )

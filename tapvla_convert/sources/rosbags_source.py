@@ -59,6 +59,14 @@ class RosbagsRecording(RecordingBase):
             self._reader.open()
         except RecordingError:
             raise
+        except KeyError as exc:
+            if exc.args and exc.args[0] not in ("ros2msg", "ros2idl", "cdr"):
+                raise RecordingError(
+                    f"{self.path}: the {kind} stores message definitions with encoding {exc.args[0]!r} (rosbag2 writes "
+                    "'unknown' when the message packages were not installed while recording), which rosbags cannot read; "
+                    "re-record with the message packages sourced"
+                ) from None
+            raise RecordingError(f"{self.path}: cannot open the {kind}: {_explain(exc)}; expected {_expected(kind)}") from None
         except Exception as exc:  # AnyReaderError, ReaderError, TypesysError, OSError, sqlite errors ...
             raise RecordingError(f"{self.path}: cannot open the {kind}: {_explain(exc)}; expected {_expected(kind)}") from None
         self._defined = {
@@ -178,7 +186,7 @@ class RosbagsRecording(RecordingBase):
             ) from None
 
     def _header_layout(self, conn: Connection) -> bool | None:
-        store, _ = self._store_for(conn)
+        store = self._chosen.get(conn.msgtype) or self._store_for(conn)[0]
         try:
             return first_field_is_header(store, conn.msgtype)
         except Exception:

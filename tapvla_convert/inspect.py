@@ -1,0 +1,639 @@
+"""What a recording holds: topics, types, rates, latency, gaps; and a draft rig config from it.
+
+``inspect_recording(path)`` reads every message's header stamp and log time (without decoding
+payloads where the message layout allows) and one sample message of each topic the rig config
+could use (images, joint states, camera info), and returns an :class:`InspectReport`.
+``format_report`` prints it as a table; ``scaffold_config`` turns one or more reports into a
+draft rig config (the structure of ``schemas/rig.schema.json``) whose unknowns are strings
+starting with ``FILL ME``; ``write_scaffold`` writes it as YAML with a header comment.
+
+Per topic, the time base is the header stamp when every message has a non-zero one, else the
+log time. Rate = 1 / median inter-arrival; a gap is an inter-arrival longer than
+``GAP_FACTOR`` x the median. The offset is log time - header stamp (transport latency, or a
+clock mismatch when it is large).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .errors import ConfigError, RecordingError
+from .sources import Recording, decode_image, field_value, open_recording
+from .sources.decode import is_compressed_image
+
+#: An inter-arrival longer than this many median inter-arrivals is listed as a gap.
+GAP_FACTOR = 3.0
+#: A median |log - header| above this is reported as header stamps on another clock.
+CLOCK_MISMATCH_S = 10.0
+#: At most this many gaps are kept per topic (the count is kept in full).
+MAX_GAPS = 50
+#: The prefix of every value the scaffold cannot know.
+FILL = "FILL ME"
+
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+FRANKA_STATE = "franka_msgs/msg/FrankaState"
+SCALAR_COMMANDS = ("std_msgs/msg/Float64", "std_msgs/msg/Float32", "std_msgs/msg/Bool")
+SAMPLED = (IMAGE, COMPRESSED, JOINT_STATE, CAMERA_INFO, FRANKA_STATE)
+TACTILE_WORDS = ("gelsight", "tactile", "digit")
+_GENERIC_PARTS = {
+    "image", "image_raw", "image_color", "image_rect", "image_rect_color", "image_rect_raw", "raw",
+    "compressed", "color", "rgb", "camera", "cam", "images", "sensor", "data",
+}
+
+
+@dataclass(frozen=True)
+class Gap:
+    """An inter-arrival longer than ``GAP_FACTOR`` x the median: after ``after_s`` (log time from the recording start)."""
+
+    after_s: float
+    length_s: float
+
+
+@dataclass(frozen=True)
+class TopicReport:
+    name: str
+    msgtype: str
+    count: int
+    #: ``"header"`` or ``"log"``: what the rate, span and gaps are measured on ("" when there are no messages).
+    time_base: str = ""
+    rate_hz: float | None = None
+    #: (count - 1) / span: differs from ``rate_hz`` for bursty streams.
+    mean_rate_hz: float | None = None
+    median_dt_s: float | None = None
+    p99_dt_s: float | None = None
+    duration_s: float | None = None
+    offset_median_s: float | None = None
+    offset_p99_s: float | None = None
+    gap_count: int = 0
+    gaps: tuple[Gap, ...] = ()
+    #: From one sample message: width, height, encoding / format, joint names, frame_id ...
+    details: Mapping[str, Any] = field(default_factory=dict)
+    #: Why the topic's messages cannot be decoded (or its sample is unusable), if so.
+    problem: str | None = None
+    notes: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class InspectReport:
+    path: Path
+    kind: str
+    start_ns: int | None
+    end_ns: int | None
+    message_count: int
+    topics: tuple[TopicReport, ...]
+    metadata: Mapping[str, str] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    @property
+    def duration_s(self) -> float | None:
+        if self.start_ns is None or self.end_ns is None:
+            return None
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def topic(self, name: str) -> TopicReport:
+        for t in self.topics:
+            if t.name == name:
+                return t
+        raise KeyError(name)
+
+
+# --------------------------------------------------------------------------- analysis
+
+
+def inspect_recording(path: Path, msg_paths: Sequence[Path] = ()) -> InspectReport:
+    """Open ``path`` and report on every topic (see the module doc)."""
+    with open_recording(Path(path), msg_paths) as rec:
+        return _inspect(rec)
+
+
+def _inspect(rec: Recording) -> InspectReport:
+    infos = rec.topics()
+    problems: dict[str, str] = {}
+    readable: list[str] = []
+    for name, info in infos.items():
+        if info.count == 0:
+            continue
+        try:
+            rec.stamps([name])  # checks the topic's definition; reads nothing
+        except RecordingError as exc:
+            problems[name] = str(exc)
+        else:
+            readable.append(name)
+    stamps: dict[str, list[int | None]] = {n: [] for n in infos}
+    logs: dict[str, list[int]] = {n: [] for n in infos}
+    for s in rec.stamps(readable, header=True):
+        stamps[s.topic].append(s.stamp_ns)
+        logs[s.topic].append(s.log_ns)
+    unreadable = [n for n in problems]
+    for s in rec.stamps(unreadable, header=False):
+        logs[s.topic].append(s.log_ns)
+    details = _samples(rec, [n for n in readable if infos[n].msgtype in SAMPLED])
+    start = rec.start_ns
+    reports = []
+    for name, info in infos.items():
+        detail, sample_problem = details.get(name, ({}, None))
+        reports.append(
+            _topic_report(name, info.msgtype, logs[name], stamps[name], start, detail, problems.get(name) or sample_problem)
+        )
+    notes = list(dict.fromkeys(rec.notes))
+    mismatched = [t.name for t in reports if any("clock" in n for n in t.notes)]
+    if mismatched:
+        notes.append(
+            f"header stamps of {', '.join(mismatched)} are not on the recorder's clock (simulation time, or an unsynchronised device); "
+            "synchronise such streams on 'log' time, or all streams on 'header' time of one clock"
+        )
+    return InspectReport(
+        path=rec.path,
+        kind=rec.kind,
+        start_ns=start,
+        end_ns=rec.end_ns,
+        message_count=sum(i.count for i in infos.values()),
+        topics=tuple(reports),
+        metadata=dict(rec.metadata()),
+        notes=tuple(notes),
+    )
+
+
+def _samples(rec: Recording, topics: list[str]) -> dict[str, tuple[dict[str, Any], str | None]]:
+    """Details of the first message of each topic, read in one pass that stops when all are seen."""
+    out: dict[str, tuple[dict[str, Any], str | None]] = {}
+    if not topics:
+        return out
+    wanted = set(topics)
+    for m in rec.messages(topics):
+        if m.topic in out:
+            continue
+        try:
+            out[m.topic] = (_details(m.msgtype, m.msg, f"{rec.path}: {m.topic}"), None)
+        except RecordingError as exc:
+            out[m.topic] = ({}, str(exc))
+        if len(out) == len(wanted):
+            break
+    return out
+
+
+def _details(msgtype: str, msg: object, where: str) -> dict[str, Any]:
+    d: dict[str, Any] = {}
+    header = getattr(msg, "header", None)
+    frame = getattr(header, "frame_id", None) if header is not None else None
+    if frame:
+        d["frame_id"] = str(frame)
+    if msgtype == IMAGE:
+        d.update(width=int(msg.width), height=int(msg.height), encoding=str(msg.encoding))  # type: ignore[attr-defined]
+        decode_image(msg, where)  # refuses encodings the converter cannot read
+    elif msgtype == COMPRESSED and is_compressed_image(msg):
+        image = decode_image(msg, where)
+        d.update(width=int(image.shape[1]), height=int(image.shape[0]), format=str(msg.format))  # type: ignore[attr-defined]
+    elif msgtype == JOINT_STATE:
+        d["names"] = [str(n) for n in field_value(msg, "name", where)]  # type: ignore[union-attr]
+    elif msgtype == CAMERA_INFO:
+        d.update(width=int(msg.width), height=int(msg.height), distortion_model=str(msg.distortion_model))  # type: ignore[attr-defined]
+    elif msgtype == FRANKA_STATE:
+        d["joints"] = int(np.asarray(field_value(msg, "q", where)).size)
+    return d
+
+
+def _topic_report(
+    name: str,
+    msgtype: str,
+    logs: list[int],
+    stamps: list[int | None],
+    start_ns: int | None,
+    details: dict[str, Any],
+    problem: str | None,
+) -> TopicReport:
+    count = len(logs)
+    if count == 0:
+        return TopicReport(name, msgtype, 0, details=details, problem=problem)
+    log = np.asarray(logs, dtype=np.int64)
+    notes: list[str] = []
+    have_header = bool(stamps) and len(stamps) == count and all(s is not None for s in stamps)
+    if have_header:
+        hdr = np.asarray(stamps, dtype=np.int64)
+        if np.any(hdr == 0):
+            notes.append(f"{int(np.count_nonzero(hdr == 0))} of {count} header stamps are zero (unset); measured on log time")
+            have_header = False
+    base = "header" if have_header else "log"
+    times = hdr if have_header else log
+    order = np.argsort(times, kind="stable")
+    t_sorted, log_sorted = times[order], log[order]
+    offset_median = offset_p99 = None
+    if have_header:
+        offsets = (log - hdr) / 1e9
+        offset_median = float(np.median(offsets))
+        offset_p99 = float(np.percentile(offsets, 99))
+        if abs(offset_median) > CLOCK_MISMATCH_S:
+            notes.append(f"header stamps are {offset_median:.6g} s from the log time: another clock")
+        elif np.any(offsets < 0):
+            notes.append(f"{int(np.count_nonzero(offsets < 0))} messages were logged before their header stamp (clocks not in sync?)")
+    median_dt = p99_dt = rate = None
+    gaps: list[Gap] = []
+    gap_count = 0
+    if count >= 2:
+        dt = np.diff(t_sorted)
+        positive = dt[dt > 0]
+        med = float(np.median(dt)) if np.median(dt) > 0 else (float(np.median(positive)) if positive.size else 0.0)
+        if med > 0:
+            median_dt = med / 1e9
+            rate = 1e9 / med
+            p99_dt = float(np.percentile(dt, 99)) / 1e9
+            big = np.flatnonzero(dt > GAP_FACTOR * med)
+            gap_count = int(big.size)
+            origin = start_ns if start_ns is not None else int(log.min())
+            gaps = [Gap((int(log_sorted[i]) - origin) / 1e9, float(dt[i]) / 1e9) for i in big[:MAX_GAPS]]
+        if np.any(dt == 0):
+            notes.append(f"{int(np.count_nonzero(dt == 0))} messages share a {base} time with the previous one")
+    duration = float(t_sorted[-1] - t_sorted[0]) / 1e9
+    mean_rate = (count - 1) / duration if count >= 2 and duration > 0 else None
+    return TopicReport(
+        name=name,
+        msgtype=msgtype,
+        count=count,
+        time_base=base,
+        rate_hz=rate,
+        mean_rate_hz=mean_rate,
+        median_dt_s=median_dt,
+        p99_dt_s=p99_dt,
+        duration_s=duration,
+        offset_median_s=offset_median,
+        offset_p99_s=offset_p99,
+        gap_count=gap_count,
+        gaps=tuple(gaps),
+        details=details,
+        problem=problem,
+        notes=tuple(notes),
+    )
+
+
+# --------------------------------------------------------------------------- the table
+
+
+def _fmt(value: float | None, digits: int = 1, scale: float = 1.0) -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    v = value * scale
+    return f"{v:.{digits}f}" if abs(v) < 1e6 else f"{v:.3g}"
+
+
+def _utc(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    return datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] + " UTC"
+
+
+def _info(t: TopicReport) -> str:
+    d = t.details
+    if "width" in d and ("encoding" in d or "format" in d):
+        return f"{d['width']}x{d['height']} {d.get('encoding') or d.get('format')}"
+    if "names" in d:
+        names = d["names"]
+        shown = ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+        return f"{len(names)} joints: {shown}"
+    if "distortion_model" in d:
+        return f"{d['width']}x{d['height']} {d['distortion_model']}"
+    if "joints" in d:
+        return f"q: {d['joints']} joints"
+    return ""
+
+
+def format_report(report: InspectReport) -> str:
+    """A readable table of the report: one row per topic, then gaps, problems and notes."""
+    dur = report.duration_s
+    lines = [
+        f"{report.path}  ({report.kind}, {len(report.topics)} topics, {report.message_count} messages, "
+        f"{_fmt(dur, 3)} s)",
+        f"  from {_utc(report.start_ns)} to {_utc(report.end_ns)} (log time)",
+    ]
+    if report.metadata:
+        lines.append("  metadata: " + ", ".join(f"{k}={v}" for k, v in sorted(report.metadata.items())))
+    header = ["topic", "type", "count", "rate Hz", "mean Hz", "dt p99 ms", "span s", "time", "latency ms med/p99", "gaps", "sample"]
+    rows = []
+    for t in report.topics:
+        if t.offset_median_s is None:
+            latency = "-"
+        elif abs(t.offset_median_s) > CLOCK_MISMATCH_S:
+            latency = "other clock"
+        else:
+            latency = f"{_fmt(t.offset_median_s, 1, 1e3)}/{_fmt(t.offset_p99_s, 1, 1e3)}"
+        rows.append([
+            t.name, t.msgtype or "?", str(t.count), _fmt(t.rate_hz, 2), _fmt(t.mean_rate_hz, 2), _fmt(t.p99_dt_s, 1, 1e3),
+            _fmt(t.duration_s, 2), t.time_base or "-", latency, str(t.gap_count), _info(t) if not t.problem else "UNREADABLE",
+        ])
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    right = {2, 3, 4, 5, 6, 8, 9}
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+
+    lines += ["", line(header), line(["-" * w for w in widths])]
+    lines += [line(r) for r in rows]
+    gapped = [t for t in report.topics if t.gap_count]
+    if gapped:
+        lines += ["", f"Gaps (inter-arrival > {GAP_FACTOR:g} x median), at log time from the start:"]
+        for t in gapped:
+            shown = ", ".join(f"{g.length_s * 1e3:.0f} ms after {g.after_s:.3f} s" for g in t.gaps[:8])
+            more = f", ... ({t.gap_count} in all)" if t.gap_count > 8 else ""
+            lines.append(f"  {t.name}: {shown}{more}")
+    problems = [t for t in report.topics if t.problem]
+    if problems:
+        lines += ["", "Unreadable topics:"]
+        lines += [f"  {t.name}: {t.problem}" for t in problems]
+    topic_notes = [(t.name, n) for t in report.topics for n in t.notes]
+    if topic_notes or report.notes:
+        lines += ["", "Notes:"]
+        lines += [f"  {name}: {n}" for name, n in topic_notes]
+        lines += [f"  {n}" for n in report.notes]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- the scaffold
+
+
+def _fill(what: str) -> str:
+    return f"{FILL}: {what}"
+
+
+def _merged_topics(reports: Sequence[InspectReport]) -> dict[str, TopicReport]:
+    out: dict[str, TopicReport] = {}
+    for report in reports:
+        for t in report.topics:
+            have = out.get(t.name)
+            if have is None or (t.count > have.count and not t.problem):
+                out[t.name] = t
+    return dict(sorted(out.items()))
+
+
+def _is_finger(joint: str) -> bool:
+    return "finger" in joint.lower()
+
+
+def _identifier(text: str, taken: set[str]) -> str:
+    name = re.sub(r"[^A-Za-z0-9_]+", "_", text).strip("_") or "camera"
+    if not name[0].isalpha():
+        name = f"cam_{name}"
+    unique, i = name, 2
+    while unique in taken:
+        unique, i = f"{name}_{i}", i + 1
+    taken.add(unique)
+    return unique
+
+
+def view_name(topic: str) -> str:
+    """A view name from an image topic: its specific parts (``/camera_left/color/image_raw`` -> ``camera_left``)."""
+    parts = [p for p in topic.strip("/").split("/") if p]
+    specific = [p for p in parts if p.lower() not in _GENERIC_PARTS]
+    return "_".join(specific) if specific else (parts[0] if parts else "camera")
+
+
+def _image_base(topic: str) -> str:
+    for suffix in ("/compressed", "/theora", "/compressedDepth"):
+        if topic.endswith(suffix):
+            return topic[: -len(suffix)]
+    return topic
+
+
+def _tolerance(t: TopicReport, default: float) -> float:
+    """The default, or 1.5 inter-arrivals for slower streams (from the median, so gaps do not widen it)."""
+    if t.median_dt_s is None:
+        return default
+    return round(max(default, 1.5 * t.median_dt_s), 3)
+
+
+def _stamp(t: TopicReport) -> str:
+    if t.time_base == "header" and not any("clock" in n for n in t.notes):
+        return "header"
+    return "log"
+
+
+def _camera_info_for(image_topic: str, infos: list[str]) -> str | None:
+    best, best_len = None, -1
+    for info in infos:
+        ns = info.rsplit("/", 1)[0]
+        if ns and (image_topic == ns or image_topic.startswith(ns + "/")) and len(ns) > best_len:
+            best, best_len = info, len(ns)
+    return best
+
+
+def scaffold_config(reports: InspectReport | Sequence[InspectReport]) -> dict[str, Any]:
+    """A draft rig config from what the recordings hold; what they cannot tell is ``"FILL ME: ..."``."""
+    if isinstance(reports, InspectReport):
+        reports = [reports]
+    topics = _merged_topics(list(reports))
+    usable = {n: t for n, t in topics.items() if t.count and not t.problem}
+
+    # -- images: cameras and tactile sensors (one entry per image, raw preferred over its compressed copy)
+    images = [t for t in usable.values() if t.msgtype in (IMAGE, COMPRESSED) and "depth" not in t.name.lower()]
+    by_base: dict[str, TopicReport] = {}
+    for t in sorted(images, key=lambda t: (t.msgtype != IMAGE, t.name)):
+        by_base.setdefault(_image_base(t.name), t)
+    info_topics = [n for n, t in usable.items() if t.msgtype == CAMERA_INFO]
+    taken: set[str] = set()
+    cameras, tactile = [], []
+    for base, t in sorted(by_base.items()):
+        common = {"topic": t.name, "type": t.msgtype, "stamp": _stamp(t), "policy": "nearest"}
+        if any(w in t.name.lower() for w in TACTILE_WORDS):
+            name = _identifier(view_name(base), taken)
+            w, h = t.details.get("width"), t.details.get("height")
+            tactile.append({
+                "name": name,
+                **common,
+                "tolerance_s": _tolerance(t, 0.05),
+                "link": _fill(f"URDF link (finger) this sensor is fixed to, e.g. panda_{'right' if 'right' in name.lower() else 'left'}finger"),
+                "T_link_sensor": {
+                    "translation": _fill("[x, y, z] in m of the gel centre (on its surface) in the link"),
+                    "rotation": _fill("[qx, qy, qz, qw] of the gel frame in the link; z = outward normal"),
+                },
+                "image": {"width": w, "height": h} if w and h else {"width": _fill("px"), "height": _fill("px")},
+                "m_per_px": _fill("gel pixel pitch in m per px (GelSight Mini: about 5.8e-5)"),
+                "axes": {"u": "+x", "v": "-y"},
+                "grid": {"rows": 6, "cols": 8},
+            })
+            continue
+        name = _identifier(view_name(base), taken)
+        info = _camera_info_for(t.name, info_topics)
+        intrinsics = (
+            {"camera_info_topic": info}
+            if info
+            else {"file": _fill("camera_info YAML of this camera (or inline width/height/fx/fy/cx/cy)")}
+        )
+        cameras.append({
+            "name": name,
+            **common,
+            "tolerance_s": _tolerance(t, 0.05),
+            "intrinsics": intrinsics,
+            "mount": {
+                "parent": _fill("URDF link the camera is fixed to (the base for a fixed camera, the hand for a wrist camera)"),
+                "translation": _fill("[x, y, z] in m of the optical frame in the parent (T_parent_camera)"),
+                "rotation": _fill("[qx, qy, qz, qw] of the optical frame (z forward, x right, y down)"),
+            },
+        })
+
+    # -- joint states: the arm (most non-finger joints) and the fingers (gripper width)
+    joint_topics = [t for t in usable.values() if t.msgtype == JOINT_STATE and t.details.get("names")]
+    arm_topic = max(
+        joint_topics,
+        key=lambda t: (sum(not _is_finger(j) for j in t.details["names"]), t.count),
+        default=None,
+    )
+    if arm_topic is not None and not any(not _is_finger(j) for j in arm_topic.details["names"]):
+        arm_topic = None
+    arm_joints = [j for j in arm_topic.details["names"] if not _is_finger(j)] if arm_topic else []
+    finger_topic = None
+    finger_joints: list[str] = []
+    candidates = sorted(joint_topics, key=lambda t: (t is arm_topic, t.name))  # a gripper's own topic first
+    for t in candidates:
+        fingers = [j for j in t.details["names"] if _is_finger(j)]
+        if fingers:
+            finger_topic, finger_joints = t, fingers
+            break
+    franka = next((t for t in usable.values() if t.msgtype == FRANKA_STATE), None)
+
+    robot: dict[str, Any] = {
+        "urdf": _fill("path to the robot's URDF, with the tactile fingers (and the wrist camera link)"),
+        "base_frame": _fill("URDF link that is the dataset's world frame" + (", e.g. panda_link0" if any("panda" in j for j in arm_joints) else "")),
+        "arm_joints": arm_joints or _fill("arm joint names in the order of the exported state, as in the URDF"),
+    }
+    if finger_joints:
+        robot["finger_joint"] = finger_joints[0]
+        robot["finger_joint_per_width"] = 0.5
+    if arm_topic is not None:
+        joint_state: dict[str, Any] = {
+            "topic": arm_topic.name, "type": JOINT_STATE, "field": "position", "stamp": _stamp(arm_topic),
+            "policy": "interpolate", "tolerance_s": _tolerance(arm_topic, 0.05),
+        }
+    elif franka is not None:
+        joint_state = {
+            "topic": franka.name, "type": FRANKA_STATE, "field": "q", "stamp": _stamp(franka),
+            "policy": "interpolate", "tolerance_s": _tolerance(franka, 0.05),
+        }
+    else:
+        joint_state = {"topic": _fill("topic of the arm joint positions"), "type": JOINT_STATE, "field": "position"}
+
+    # -- gripper: width from the finger joints, command from a Float64/Bool topic named for the gripper
+    gripper: dict[str, Any] = {}
+    if finger_topic is not None:
+        width: dict[str, Any] = {"topic": finger_topic.name, "type": JOINT_STATE, "field": "position"}
+        if any(not _is_finger(j) for j in finger_topic.details["names"]):
+            width["names"] = finger_joints
+        width.update(reduce="sum" if len(finger_joints) > 1 else "first", stamp=_stamp(finger_topic),
+                     policy="interpolate", tolerance_s=_tolerance(finger_topic, 0.1))
+        if len(finger_joints) == 1:
+            width["scale"] = 2.0  # one finger's travel is half the opening
+        gripper["width"] = width
+    command_topic = next(
+        (t for t in usable.values() if t.msgtype in SCALAR_COMMANDS and "gripper" in t.name.lower()), None
+    )
+    if command_topic is not None:
+        gripper["command"] = {
+            "topic": command_topic.name, "type": command_topic.msgtype, "field": "data", "stamp": "log",
+            "policy": "hold", "tolerance_s": 1.0,
+        }
+        gripper["grasped"] = {"source": "command", "threshold": 0.5, "when": "above"}
+    elif "width" in gripper:
+        gripper["grasped"] = {"source": "width", "threshold": _fill("width in m below which the fingers hold the object"), "when": "below"}
+    else:
+        gripper["grasped"] = {"source": _fill("command | width | force, and give that stream under gripper"), "threshold": _fill("number")}
+    gripper["settle_s"] = 0.3
+
+    if command_topic is not None:
+        action_gripper = "command"
+    elif "width" in gripper:
+        action_gripper = "width_threshold"
+    else:
+        action_gripper = "none"
+
+    tasks_in_metadata = any("task" in r.metadata for r in reports)
+    task: dict[str, Any] = (
+        {"source": "metadata", "metadata_key": "task"}
+        if tasks_in_metadata
+        else {"source": "filename", "pattern": _fill("regex with (?P<task>...) matching the recording names, e.g. '^(?P<task>[a-z]+)_'")}
+    )
+    rates = [t.rate_hz for t in usable.values() if t.msgtype in (IMAGE, COMPRESSED) and t.rate_hz]
+    fps = 10 if not rates or min(rates) >= 10 else max(1, int(math.floor(min(rates))))
+
+    config: dict[str, Any] = {"version": 1, "fps": fps, "robot": robot, "joint_state": joint_state, "gripper": gripper}
+    config["cameras"] = cameras or [{
+        "name": _fill("view name"), "topic": _fill("image topic"), "type": IMAGE,
+        "intrinsics": {"file": _fill("camera_info YAML")},
+        "mount": {"parent": _fill("URDF link"), "translation": _fill("[x, y, z]"), "rotation": _fill("[qx, qy, qz, qw]")},
+    }]
+    config["tactile"] = tactile or [{
+        "name": _fill("sensor name"), "topic": _fill("tactile image topic"), "type": IMAGE,
+        "link": _fill("finger link"), "T_link_sensor": {"translation": _fill("[x, y, z]"), "rotation": _fill("[qx, qy, qz, qw]")},
+        "image": {"width": _fill("px"), "height": _fill("px")}, "m_per_px": _fill("m per px"),
+    }]
+    config["action"] = {"joints": "delta_next", "gripper": action_gripper}
+    config["sync"] = {"stale_policy": "drop"}
+    config["task"] = task
+    config["annotation"] = {"drawn_length_m": 0.012, "percentile": 95, "clip_factor": 2.0}
+    undefined = sorted({t.msgtype for t in topics.values() if t.problem and "msg_paths" in t.problem})
+    if undefined:
+        config["msg_paths"] = [_fill(f"folder holding <pkg>/msg/<Type>.msg for {', '.join(undefined)}")]
+    return config
+
+
+def scaffold_blanks(config: Any, path: str = "") -> list[str]:
+    """Places (``cameras[0].mount.parent``) of the ``FILL ME`` values left in a config."""
+    out: list[str] = []
+    if isinstance(config, dict):
+        for k, v in config.items():
+            out += scaffold_blanks(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(config, list):
+        for i, v in enumerate(config):
+            out += scaffold_blanks(v, f"{path}[{i}]")
+    elif isinstance(config, str) and config.startswith(FILL):
+        out.append(path)
+    return out
+
+
+class _Dumper(yaml.SafeDumper):
+    """Block style, but short lists of plain values on one line (``[0.0, 0.0, 0.045]``)."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+    flow = all(isinstance(v, (int, float, str, bool)) and len(str(v)) < 40 for v in data) and len(data) <= 10
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _represent_list)
+
+
+def write_scaffold(path: Path, config: Mapping[str, Any], reports: Iterable[InspectReport] = ()) -> Path:
+    """Write the draft config as YAML with a header comment (which recordings, what to fill in)."""
+    path = Path(path)
+    blanks = scaffold_blanks(dict(config))
+    lines = [
+        "# Draft rig config written by `tapvla inspect`.",
+        f"# Replace every value starting with '{FILL}' ({len(blanks)} left), check the rest, then use it",
+        "# with `tapvla ingest -c`. The structure is schemas/rig.schema.json; examples/paper_rig.yaml is a",
+        "# complete example. Tolerances were set from the recorded median inter-arrival times.",
+    ]
+    reports = list(reports)
+    if reports:
+        lines.append("# From:")
+        lines += [f"#   {r.path} ({r.kind}, {r.duration_s or 0:.1f} s)" for r in reports]
+        notes = list(dict.fromkeys(n for r in reports for n in r.notes))
+        if notes:
+            lines.append("# Notes:")
+            lines += [f"#   {n}" for n in notes]
+    text = "\n".join(lines) + "\n" + yaml.dump(dict(config), Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=120)
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ConfigError(f"cannot write the config scaffold {path}: {exc}") from None
+    return path
