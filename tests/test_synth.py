@@ -291,7 +291,6 @@ def test_bag_reads_back_with_rosbags(medicine_bag: RecordingSummary, truth: Grou
     assert info.K.shape == (9,) and info.D.shape == (5,)  # ROS 1 field names
 
 
-@pytest.mark.xfail(strict=True, reason="Messages.header counts ROS 1 seq per frame_id, not per publisher (topic)")
 def test_bag_header_seq_counts_per_topic(medicine_bag: RecordingSummary) -> None:
     # rosbag records what each publisher sends: seq 0, 1, 2, ... on every topic.
     for topic, entries in read_rosbags(medicine_bag.path).items():
@@ -683,7 +682,7 @@ BROKEN_CONFIG = "version: 1\nrobot: {urdf: [unclosed\n"
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--task", "cooking", "--out", "{tmp}/a.mcap"], "unknown task 'cooking'"),
+        (["--task", "cooking", "--out", "{tmp}/a.mcap"], "unknown task(s) cooking"),
         (["--task", "medicine", "--variant", "half", "--out", "{tmp}/a.mcap"], "half"),
         (["--variant", "sideways", "--out", "{tmp}/recs"], "sideways"),
         (["--task", "medicine", "--out", "{tmp}/x.bag", "--format", "mcap"], "ends in .bag but --format is mcap"),

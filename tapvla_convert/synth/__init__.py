@@ -104,20 +104,20 @@ def prepare_rig(cfg: RigConfig, camera_info: dict[str, Path] | None = None, fran
 
 def episode_plan(tasks: Sequence[str], variants: Sequence[str] | None, episodes: int) -> list[tuple[str, str]]:
     """(task, variant) of each episode: the tasks in turn, each stepping through its variants,
-    as a demonstration set interleaves them (4 episodes of all tasks = one of each task)."""
-    per_task: list[list[tuple[str, str]]] = []
-    for task in tasks:
-        if task not in TASKS:
-            raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
-        chosen = [v for v in TASKS[task] if not variants or v in variants]
-        if variants and not chosen:
-            raise ConfigError(f"task {task!r} has variants {', '.join(TASKS[task])}; none of {', '.join(variants)}")
-        per_task.append([(task, v) for v in chosen])
-    if variants:
-        known = {v for vs in TASKS.values() for v in vs}
-        unknown = [v for v in variants if v not in known]
-        if unknown:
-            raise ConfigError(f"unknown variant(s) {', '.join(unknown)}; variants are {', '.join(sorted(known))}")
+    as a demonstration set interleaves them (4 episodes of all tasks = one of each task).
+    With ``variants``, only the tasks that have one of them take part."""
+    unknown_tasks = [t for t in tasks if t not in TASKS]
+    if unknown_tasks:
+        raise ConfigError(f"unknown task(s) {', '.join(unknown_tasks)}; tasks are {', '.join(TASKS)}")
+    known = {v for vs in TASKS.values() for v in vs}
+    unknown = [v for v in variants or () if v not in known]
+    if unknown:
+        raise ConfigError(f"unknown variant(s) {', '.join(unknown)}; variants are {', '.join(sorted(known))}")
+    per_task = [[(t, v) for v in TASKS[t] if not variants or v in variants] for t in tasks]
+    per_task = [combos for combos in per_task if combos]
+    if not per_task:
+        have = "; ".join(f"{t}: {', '.join(TASKS[t])}" for t in tasks)
+        raise ConfigError(f"none of the tasks has variant(s) {', '.join(variants or ())} ({have})")
     rounds = (per_task[i % len(per_task)][(i // len(per_task)) % len(per_task[i % len(per_task)])] for i in itertools.count())
     return list(itertools.islice(rounds, episodes))
 

@@ -320,6 +320,7 @@ class _BagRecording(_Recording):
             self._writer.set_compression(_BAG_COMPRESSION[compression])
         self._writer.open()
         self._connections: dict[str, Connection] = {}
+        self._seq: dict[str, int] = {}  # ROS 1 header seq per topic
 
     def _add_topic(self, topic: str, msgtype: str) -> None:
         # Given the typestore name, rosbags writes the ROS 1 name, md5sum and full definition.
@@ -332,6 +333,11 @@ class _BagRecording(_Recording):
         )
 
     def _write_raw(self, topic: str, msgtype: str, msg: object, log_ns: int) -> None:
+        header = getattr(msg, "header", None)
+        if header is not None and hasattr(header, "seq"):
+            # A ROS 1 publisher numbers its messages: seq counts up per topic from 0.
+            header.seq = self._seq.get(topic, 0)
+            self._seq[topic] = header.seq + 1
         self._writer.write(self._connections[topic], log_ns, self.typestore.serialize_ros1(msg, msgtype))
 
     def _finish(self) -> None:
@@ -373,7 +379,6 @@ class Messages:
     def __init__(self, fmt: Format) -> None:
         self.fmt: Format = fmt
         self.typestore = typestore_for(fmt)
-        self._seq: dict[str, int] = {}
 
     def _new(self, msgtype: str, **fields: object) -> object:
         return self.typestore.types[msgtype](**fields)
@@ -386,12 +391,10 @@ class Messages:
         return self._new("builtin_interfaces/msg/Time", sec=sec, nanosec=nanosec)
 
     def header(self, stamp_ns: int, frame_id: str) -> object:
-        """std_msgs/Header; for ROS 1 ``seq`` counts up per frame_id from 0."""
+        """std_msgs/Header; for ROS 1 the bag writer sets ``seq`` (per topic, as a publisher does)."""
         if self.fmt == "mcap":
             return self._new("std_msgs/msg/Header", stamp=self.time(stamp_ns), frame_id=frame_id)
-        seq = self._seq.get(frame_id, 0)
-        self._seq[frame_id] = seq + 1
-        return self._new("std_msgs/msg/Header", seq=seq, stamp=self.time(stamp_ns), frame_id=frame_id)
+        return self._new("std_msgs/msg/Header", seq=0, stamp=self.time(stamp_ns), frame_id=frame_id)
 
     def image(self, stamp_ns: int, frame_id: str, array: np.ndarray, encoding: Encoding) -> object:
         """sensor_msgs/Image from an HxWx3 (rgb8/bgr8) or HxW (mono8) uint8 array."""
