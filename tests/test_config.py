@@ -107,7 +107,7 @@ def test_example_config_loads_with_its_values() -> None:
     assert (js.topic, js.ros2_type, js.field, js.policy, js.tolerance_s) == ("/joint_states", "sensor_msgs/msg/JointState", "position", "interpolate", 0.05)
     g = rig.gripper
     assert g.width is not None and g.width.reduce == "sum" and g.command is not None and g.command.policy == "hold"
-    assert (g.grasped.source, g.grasped.threshold, g.grasped.when, g.settle_s) == ("command", 0.5, "above", 0.3)
+    assert (g.grasped.source, g.grasped.threshold, g.grasped.when, g.settle_s) == ("command", 0.5, "above", 0.6)
     assert g.grasp_stream is g.command and list(g.grasped.grasped(np.array([0.0, 1.0]))) == [False, True]
 
     assert [c.name for c in rig.cameras] == ["left_shoulder", "right_shoulder", "wrist"]
