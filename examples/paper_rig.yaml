@@ -81,7 +81,9 @@ tactile:
     m_per_px: 5.8e-5          # GelSight Mini: 18.6 mm over 320 px
     axes: {u: "+x", v: "-y"}  # image columns run along sensor +x, rows along sensor -y
     grid: {rows: 6, cols: 8}
-    flow: {method: farneback, scale: 1.0, pyr_scale: 0.5, levels: 3, winsize: 31, iterations: 3, poly_n: 7, poly_sigma: 1.5}
+    # Farneback at half resolution with the window near the (halved) marker spacing:
+    # 4x faster than full resolution and within 0.02 px of it (docs/flow_parameters.md).
+    flow: {method: farneback_half, pyr_scale: 0.5, levels: 3, winsize: 15, iterations: 3, poly_n: 5, poly_sigma: 1.1}
   - name: right
     topic: /gelsight_right/image_raw
     type: sensor_msgs/msg/Image
@@ -94,7 +96,7 @@ tactile:
     m_per_px: 5.8e-5
     axes: {u: "+x", v: "-y"}
     grid: {rows: 6, cols: 8}
-    flow: {method: farneback, scale: 1.0, pyr_scale: 0.5, levels: 3, winsize: 31, iterations: 3, poly_n: 7, poly_sigma: 1.5}
+    flow: {method: farneback_half, pyr_scale: 0.5, levels: 3, winsize: 15, iterations: 3, poly_n: 5, poly_sigma: 1.1}
 
 action:
   joints: delta_next          # delta_next: q[t+1] - q[t] | none

@@ -125,7 +125,7 @@ def test_example_config_loads_with_its_values() -> None:
     assert isinstance(plane, SensorPlane) and (plane.width_px, plane.height_px, plane.m_per_px) == (320, 240, 5.8e-5)
     assert (plane.u_axis, plane.v_axis, left_gel.grid_rows, left_gel.grid_cols) == ("+x", "-y", 6, 8)
     assert np.allclose(left_gel.T_link_sensor[:3, :3], quat_to_matrix([H, 0.0, 0.0, H]))
-    assert left_gel.flow.method == "farneback" and left_gel.flow.winsize == 31 and left_gel.flow.poly_n == 7
+    assert left_gel.flow.method == "farneback_half" and left_gel.flow.winsize == 15 and left_gel.flow.poly_n == 5
 
     assert (rig.action.joints, rig.action.gripper) == ("delta_next", "command")
     assert (rig.sync.stale_policy, rig.sync.start) == ("drop", "all_streams")

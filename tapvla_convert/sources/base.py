@@ -18,7 +18,7 @@ import json
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import NamedTuple, Protocol, Self, runtime_checkable
+from typing import Callable, NamedTuple, Protocol, Self, runtime_checkable
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
@@ -33,6 +33,10 @@ METADATA_TOPIC = "/tapvla/metadata"
 #: Name of the MCAP metadata record that carries it too.
 METADATA_RECORD = "tapvla"
 HEADER_TYPE = "std_msgs/msg/Header"
+
+
+#: ``keep(topic, index)``: whether to decode the ``index``-th message (0-based, log order) of ``topic``.
+Keep = Callable[[str, int], bool]
 
 
 class TopicInfo(NamedTuple):
@@ -83,7 +87,7 @@ class Recording(Protocol):
 
     def metadata(self) -> dict[str, str]: ...
 
-    def messages(self, topics: Iterable[str]) -> Iterator[Message]: ...
+    def messages(self, topics: Iterable[str], keep: Keep | None = None) -> Iterator[Message]: ...
 
     def stamps(self, topics: Iterable[str], *, header: bool = True) -> Iterator[Stamp]: ...
 
@@ -106,7 +110,7 @@ class RecordingBase:
     def topics(self) -> dict[str, TopicInfo]:  # pragma: no cover - implemented by the readers
         raise NotImplementedError
 
-    def messages(self, topics: Iterable[str]) -> Iterator[Message]:  # pragma: no cover
+    def messages(self, topics: Iterable[str], keep: Keep | None = None) -> Iterator[Message]:  # pragma: no cover
         raise NotImplementedError
 
     def close(self) -> None:  # pragma: no cover
@@ -193,9 +197,16 @@ class MergedRecording(RecordingBase):
             out.update(part.metadata())
         return out
 
-    def messages(self, topics: Iterable[str]) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str], keep: Keep | None = None) -> Iterator[Message]:
         wanted = self._wanted(topics)
-        streams = [p.messages([t for t in wanted if t in p.topics()]) for p in self.parts]
+        streams = []
+        offset: dict[str, int] = {}
+        for p in self.parts:  # split files follow each other in time: a topic's index runs on across them
+            mine = [t for t in wanted if t in p.topics()]
+            part_keep = None if keep is None else (lambda t, i, off=dict(offset): keep(t, off.get(t, 0) + i))
+            streams.append(p.messages(mine, part_keep))
+            for t in mine:
+                offset[t] = offset.get(t, 0) + p.topics()[t].count
         return heapq.merge(*streams, key=lambda m: m.log_ns)
 
     def stamps(self, topics: Iterable[str], *, header: bool = True) -> Iterator[Stamp]:

@@ -366,15 +366,21 @@ class McapRecording(RecordingBase):
         except _READ_ERRORS as exc:
             raise self._fail("cannot read the MCAP messages", exc) from None
 
-    def messages(self, topics: Iterable[str]) -> Iterator[Message]:
-        """Decoded messages of ``topics`` in log-time order; definitions are checked before reading."""
+    def messages(self, topics: Iterable[str], keep: Keep | None = None) -> Iterator[Message]:
+        """Decoded messages of ``topics`` in log-time order (only those ``keep`` accepts); definitions are checked first."""
         wanted = self._wanted(topics)
         for channel in self._channels_of(wanted):
             self._decoder(channel)
-        return self._messages(wanted)
+        return self._messages(wanted, keep)
 
-    def _messages(self, wanted: list[str]) -> Iterator[Message]:
+    def _messages(self, wanted: list[str], keep: Keep | None) -> Iterator[Message]:
+        index: dict[str, int] = {}
         for channel, message in self._iter(wanted):
+            if keep is not None:
+                i = index.get(channel.topic, 0)
+                index[channel.topic] = i + 1
+                if not keep(channel.topic, i):
+                    continue
             dec, msg = self._decode(channel, self._decoder(channel), message)
             yield Message(channel.topic, dec.msgtype, stamp_of(msg), message.log_time, msg)
 

@@ -192,15 +192,21 @@ class RosbagsRecording(RecordingBase):
         except Exception:
             return None
 
-    def messages(self, topics: Iterable[str]) -> Iterator[Message]:
-        """Decoded messages of ``topics`` in log-time order; definitions are checked before reading."""
+    def messages(self, topics: Iterable[str], keep: Keep | None = None) -> Iterator[Message]:
+        """Decoded messages of ``topics`` in log-time order (only those ``keep`` accepts); definitions are checked first."""
         conns = self._connections(self._wanted(topics))
         for conn in conns:
             self._store_for(conn)
-        return self._messages(conns)
+        return self._messages(conns, keep)
 
-    def _messages(self, conns: list[Connection]) -> Iterator[Message]:
+    def _messages(self, conns: list[Connection], keep: Keep | None) -> Iterator[Message]:
+        index: dict[str, int] = {}
         for conn, log_ns, raw in self._raw(conns):
+            if keep is not None:
+                i = index.get(conn.topic, 0)
+                index[conn.topic] = i + 1
+                if not keep(conn.topic, i):
+                    continue
             msg = self._decode(conn, log_ns, raw)
             yield Message(conn.topic, ros2_name(conn.msgtype), stamp_of(msg), log_ns, msg)
 
