@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
 # Set up .venv and run the main job on the built-in example: the synthetic paper rig
-# records one demonstration of each task, with ground truth and a contact sheet.
+# records one demonstration of each task (with ground truth and a contact sheet), then
+# ingest synchronises them into a workspace with the tactile shear fields.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-out/demo}
-.venv/bin/tapvla synth --out "$OUT/recordings" --episodes 4 --seed 0 --sheet "$OUT/synth_sheet.png"
-echo "demo output in $OUT"
+TAPVLA=.venv/bin/tapvla
+$TAPVLA synth --out "$OUT/recordings" --episodes 4 --seed 0 --sheet "$OUT/synth_sheet.png"
+$TAPVLA inspect "$OUT/recordings/medicine_full_000.mcap"
+$TAPVLA ingest "$OUT/recordings" -c "$OUT/recordings/rig.yaml" -w "$OUT/workspace" --workers 2
+echo "demo output in $OUT: recordings/, synth_sheet.png, workspace/"

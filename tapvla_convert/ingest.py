@@ -304,6 +304,14 @@ class _Plan:
     nexts: list[np.ndarray]  # grid index of the next kept frame of each (the action's target state)
     dropped: dict[str, int]
     values: dict[str, np.ndarray]
+    small: dict[str, tuple[np.ndarray, np.ndarray]]  # stamp-sorted (stamps, values) of the non-image streams
+
+    def value_at(self, cfg: RigConfig, name: str, stamps: np.ndarray) -> np.ndarray:
+        """A small stream's value at arbitrary stamps (e.g. the joints when a camera image was taken)."""
+        src = {s.name: s.source for s in streams_of(cfg)}[name]
+        st, values = self.small[name]
+        sel = select(st, stamps, src.policy, int(round(src.tolerance_s * 1e9)))
+        return take(values, sel)
 
     def episode_sizes(self, recording_id: str) -> list[tuple[str, int]]:
         return [(episode_id(recording_id, j, len(self.segments)), int(seg.size)) for j, seg in enumerate(self.segments)]
@@ -337,10 +345,12 @@ def _plan(cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], mar
         raise RecordingError(f"{path}: at {(grid[k] - t0) / 1e9:.3f} s (frame {k}) stream(s) {', '.join(bad)} are stale "
                              "beyond their tolerance (sync.stale_policy: fail)")
     values: dict[str, np.ndarray] = {}
+    small: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for s in streams:
         if not s.image:
-            _, order, _ = sorted_series[s.name]
-            values[s.name] = take(np.asarray(series[s.name].values, dtype=np.float64)[order], selections[s.name])
+            st, order, _ = sorted_series[s.name]
+            small[s.name] = (st, np.asarray(series[s.name].values, dtype=np.float64)[order])
+            values[s.name] = take(small[s.name][1], selections[s.name])
     # Cut into episodes: stale frames are dropped (and, with split, end an episode); markers split too.
     keep = ~stale_any
     cut = np.zeros(grid.size, dtype=bool)
@@ -364,7 +374,7 @@ def _plan(cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], mar
             dropped["last frame (no next state for the action)"] = len(segments)
     if not segments:
         raise RecordingError(f"{path}: no frame has every stream within tolerance ({', '.join(sorted(dropped)) or 'empty grid'})")
-    return _Plan(grid, selections, segments, nexts, dropped, values)
+    return _Plan(grid, selections, segments, nexts, dropped, values, small)
 
 
 def _frames_table(cfg: RigConfig, plan: _Plan, j: int, eid: str, task: str,
@@ -406,6 +416,12 @@ def _frames_table(cfg: RigConfig, plan: _Plan, j: int, eid: str, task: str,
     cols["action"] = _fixed(action, action.shape[1], pa.float64())
     for name, stamps in image_stamps.items():
         cols[f"stamp_ns.{name}"] = pa.array(stamps[seg])
+    for cam in cfg.cameras:
+        # The robot when this camera's image was taken: what its annotation must be drawn for.
+        at = image_stamps[cam.name][seg]
+        cols[f"camera_joint_positions.{cam.name}"] = _fixed(plan.value_at(cfg, "joint_state", at), n_arm, pa.float64())
+        if width is not None:
+            cols[f"camera_gripper_width.{cam.name}"] = pa.array(plan.value_at(cfg, "gripper.width", at))
     for t in cfg.tactile:
         pooled, resets, base_frames = shear[t.name]
         cols[f"shear.{t.name}"] = _fixed(np.asarray(pooled, dtype=np.float32).reshape(seg.size, -1),
@@ -433,7 +449,8 @@ class _ImageOut:
     """Rows of one image stream for one episode, written in frame order as their messages arrive."""
 
     def __init__(self, path: Path, n: int) -> None:
-        self.sink = ParquetSink(path, IMAGE_SCHEMA)
+        # lz4: images compress little (sensor noise) and zstd costs 60 % more time for 14 % less space.
+        self.sink = ParquetSink(path, IMAGE_SCHEMA, compression="lz4")
         self.n = n
         self.next = 0
         self.pending: dict[int, tuple[int, str, int, int, bytes]] = {}
@@ -495,14 +512,21 @@ def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, str
     by_topic: dict[str, list[Stream]] = defaultdict(list)
     for s in image_streams:
         by_topic[s.source.topic].append(s)
-    position: dict[str, int] = defaultdict(int)
+    current: dict[str, int] = {}
+
+    def keep(topic: str, index: int) -> bool:
+        """Decode only messages some kept frame uses (a 30 Hz camera feeds a 10 Hz grid)."""
+        if any(index in users[s.name] for s in by_topic[topic]):
+            current[topic] = index
+            return True
+        return False
+
     files: list[Path] = []
     try:
         t = time.perf_counter()
-        for m in rec.messages(sorted(by_topic)):
+        for m in rec.messages(sorted(by_topic), keep):
             timings.read += time.perf_counter() - t
-            pos = position[m.topic]
-            position[m.topic] += 1
+            pos = current[m.topic]
             for s in by_topic[m.topic]:
                 targets = users[s.name].get(pos)
                 if not targets:

@@ -263,3 +263,30 @@ def test_inputs_that_are_not_recordings(tmp_path: Path) -> None:
     assert res.exit_code == 3
     assert "notes.mcap" in res.output and "Traceback" not in res.output
     assert os.path.exists(bad)
+
+
+@pytest.mark.slow
+def test_two_workers_give_the_same_workspace(recordings: list[Path], workspace: Path, tmp_path: Path) -> None:
+    ws = tmp_path / "ws2"
+    res = CliRunner().invoke(main, ["ingest", *map(str, recordings), "-c", str(default_rig_path()), "-w", str(ws), "--workers", "2"])
+    assert res.exit_code == 0, res.output
+    want, got = _digests(workspace), _digests(ws)
+    assert got.keys() == want.keys()
+    assert [k for k in want if want[k] != got[k]] == []
+
+
+REAL = Path(os.environ.get("TAPVLA_REAL_DATA", Path(__file__).resolve().parents[2] / "shared" / "data" / "real"))
+
+
+@pytest.mark.skipif(not (REAL / "ros1_turtlesim_example.bag").is_file(), reason=f"real recordings not found in {REAL}")
+def test_a_real_bag_without_the_rigs_topics_fails_before_any_work(tmp_path: Path) -> None:
+    bag = REAL / "ros1_turtlesim_example.bag"
+    before = bag.stat().st_mtime_ns, bag.stat().st_size
+    ws = tmp_path / "ws"
+    res = CliRunner().invoke(main, ["ingest", str(bag), "-c", str(default_rig_path()), "-w", str(ws)])
+    assert res.exit_code == 3
+    assert "topic /joint_states (joint_state) is missing" in res.output
+    assert "/turtle1/pose" in res.output and "turtlesim/msg/Pose" in res.output  # what it has, with types
+    assert "Traceback" not in res.output
+    assert not ws.exists()
+    assert (bag.stat().st_mtime_ns, bag.stat().st_size) == before  # inputs are never modified

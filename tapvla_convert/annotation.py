@@ -1,0 +1,176 @@
+"""From pooled shear, fingertip poses and cameras to coloured line segments, and their drawing.
+
+DESIGN.md section 2, steps 4-6, as functions the offline stage (annotate, then export)
+and the online :class:`TactileAnnotator` both call:
+
+* :func:`lift_shear`: start points on the gel (cell centres, z = 0, sensor frame), end
+  points ``start + alpha * [A s, 0]`` with ``A`` the image-axis -> sensor-axis map, after
+  clipping ``|s|`` to ``clip``; the colour value is ``|s| / clip`` in [0, 1].
+* :func:`project_segments`: both ends through ``T_world_sensor`` and the camera
+  (distortion included); segments with an end behind the camera are dropped, the rest
+  are clipped to the image (Liang-Barsky), those wholly outside dropped.
+* :func:`draw_segments`: anti-aliased lines (sub-pixel ends), thickness scaled to the
+  image, optional arrowheads, colours from a fixed colormap (never per frame).
+
+All arithmetic is element-wise, so a batch of frames gives the same numbers as each
+frame alone: offline and online annotations are byte-identical.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import ConfigError
+from .geometry.rig import MountedCamera, TactileSensor
+
+_SHIFT = 4  # sub-pixel bits for cv2 drawing
+_COLORMAPS = {
+    "turbo": cv2.COLORMAP_TURBO, "viridis": cv2.COLORMAP_VIRIDIS, "inferno": cv2.COLORMAP_INFERNO,
+    "plasma": cv2.COLORMAP_PLASMA, "magma": cv2.COLORMAP_MAGMA, "jet": cv2.COLORMAP_JET, "hot": cv2.COLORMAP_HOT,
+    "cividis": cv2.COLORMAP_CIVIDIS,
+}
+
+
+@dataclass(frozen=True)
+class Scale:
+    """One task's drawing scale (from stats.json): metres on the gel per tactile pixel, and the clip."""
+
+    alpha_m_per_px: float
+    clip_px: float
+
+    def __post_init__(self) -> None:
+        if not (self.alpha_m_per_px > 0 and self.clip_px > 0):
+            raise ConfigError(f"annotation scale needs alpha > 0 and clip > 0, got {self}")
+
+
+def colormap_lut(name: str) -> np.ndarray:
+    """256 RGB colours of a fixed colormap (index = round(255 * magnitude / clip))."""
+    if name not in _COLORMAPS:
+        raise ConfigError(f"unknown colormap {name!r}; use one of {', '.join(sorted(_COLORMAPS))}")
+    ramp = np.arange(256, dtype=np.uint8).reshape(-1, 1)
+    bgr = cv2.applyColorMap(ramp, _COLORMAPS[name]).reshape(256, 3)
+    return np.ascontiguousarray(bgr[:, ::-1])
+
+
+def lift_shear(sensor: TactileSensor, pooled_px: np.ndarray, scale: Scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pooled shear ``(N, rows, cols, 2)`` -> start ``(P, 3)``, end ``(N, P, 3)`` (sensor frame, metres), value ``(N, P)``."""
+    s = np.asarray(pooled_px, dtype=np.float64).reshape(-1, sensor.rows * sensor.cols, 2)
+    mag = np.sqrt(s[..., 0] * s[..., 0] + s[..., 1] * s[..., 1])
+    factor = np.where(mag > scale.clip_px, scale.clip_px / np.maximum(mag, 1e-300), 1.0)
+    su, sv = s[..., 0] * factor, s[..., 1] * factor
+    a = sensor.plane.matrix  # image axes -> sensor axes (signs, maybe swapped)
+    dx = (a[0, 0] * su + a[0, 1] * sv) * scale.alpha_m_per_px
+    dy = (a[1, 0] * su + a[1, 1] * sv) * scale.alpha_m_per_px
+    start = sensor.grid_points().reshape(-1, 3)
+    end = np.empty(s.shape[:2] + (3,))
+    end[..., 0] = start[:, 0] + dx
+    end[..., 1] = start[:, 1] + dy
+    end[..., 2] = start[:, 2]  # zero along the gel normal
+    value = np.minimum(mag * factor / scale.clip_px, 1.0)
+    return start, end, value
+
+
+def _to_camera(T_world_cam: np.ndarray, T_world_sensor: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Sensor-frame points ``(N, P, 3)`` -> camera frame, with element-wise arithmetic (batch-invariant)."""
+    R, t = T_world_sensor[:, None, :3, :3], T_world_sensor[:, None, :3, 3]
+    w = [R[..., i, 0] * pts[..., 0] + R[..., i, 1] * pts[..., 1] + R[..., i, 2] * pts[..., 2] + t[..., i] for i in range(3)]
+    Rc, tc = T_world_cam[:, None, :3, :3], T_world_cam[:, None, :3, 3]
+    d = [w[i] - tc[..., i] for i in range(3)]
+    c = [Rc[..., 0, i] * d[0] + Rc[..., 1, i] * d[1] + Rc[..., 2, i] * d[2] for i in range(3)]  # R^T (w - t)
+    return np.stack(c, axis=-1)
+
+
+def project_segments(camera: MountedCamera, T_world_cam: np.ndarray, T_world_sensor: np.ndarray,
+                     start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels of both ends ``(N, P, 2)`` clipped to the image, and the mask of segments to draw ``(N, P)``."""
+    n = T_world_sensor.shape[0]
+    s3 = np.broadcast_to(start, (n,) + start.shape[-2:])
+    uv0, f0 = camera.model.project(_to_camera(T_world_cam, T_world_sensor, s3))
+    uv1, f1 = camera.model.project(_to_camera(T_world_cam, T_world_sensor, end))
+    ok = f0 & f1
+    w, h = camera.model.width, camera.model.height
+    uv0, uv1, inside = clip_to_image(uv0, uv1, w, h)
+    return uv0, uv1, ok & inside
+
+
+def clip_to_image(p0: np.ndarray, p1: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Liang-Barsky clipping of segments ``p0 -> p1`` (``(..., 2)``) to the image rectangle (pixel edges)."""
+    lo = np.array([-0.5, -0.5])
+    hi = np.array([width - 0.5, height - 0.5])
+    d = p1 - p0
+    t0 = np.zeros(p0.shape[:-1])
+    t1 = np.ones(p0.shape[:-1])
+    inside = np.all(np.isfinite(p0) & np.isfinite(p1), axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(2):
+            for bound, sign in ((lo[axis], -1.0), (hi[axis], 1.0)):
+                p = sign * d[..., axis]
+                q = sign * (bound - p0[..., axis])
+                parallel = p == 0
+                inside &= ~(parallel & (q < 0))
+                r = q / p
+                t0 = np.where(~parallel & (p < 0), np.maximum(t0, r), t0)
+                t1 = np.where(~parallel & (p > 0), np.minimum(t1, r), t1)
+    inside &= t0 <= t1
+    c0 = p0 + d * t0[..., None]
+    c1 = p0 + d * t1[..., None]
+    return np.where(inside[..., None], c0, p0), np.where(inside[..., None], c1, p1), inside
+
+
+def line_thickness(width: int, height: int) -> int:
+    """Line width in pixels scaled to the image: 1 px at 224 px, 2 px at 480 px, ..."""
+    return max(1, int(round(min(width, height) / 240.0)))
+
+
+@dataclass(frozen=True)
+class FrameSegments:
+    """The segments of one view at one frame: ends in pixels, colour value in [0, 1]."""
+
+    start: np.ndarray  # (M, 2) float64
+    end: np.ndarray  # (M, 2)
+    value: np.ndarray  # (M,)
+
+
+def draw_segments(image: np.ndarray, segs: FrameSegments, lut: np.ndarray, thickness: int | None = None,
+                  arrows: bool = False, scale_xy: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """A copy of ``image`` (RGB) with the segments drawn. ``scale_xy`` maps the segments' pixel
+    coordinates to this image (to draw at a policy's input size after a resize)."""
+    out = np.ascontiguousarray(image).copy()
+    h, w = out.shape[:2]
+    t = thickness or line_thickness(w, h)
+    k = float(1 << _SHIFT)
+    sx, sy = scale_xy
+    # Pixel centres are at integers; cv2's fixed-point coordinates are centre-based too.
+    p0 = np.round(np.stack([segs.start[:, 0] * sx + (sx - 1) / 2, segs.start[:, 1] * sy + (sy - 1) / 2], -1) * k).astype(np.int64)
+    p1 = np.round(np.stack([segs.end[:, 0] * sx + (sx - 1) / 2, segs.end[:, 1] * sy + (sy - 1) / 2], -1) * k).astype(np.int64)
+    colours = lut[np.clip(np.round(segs.value * 255), 0, 255).astype(np.int64)]
+    for a, b, c in zip(p0, p1, colours):
+        col = (int(c[0]), int(c[1]), int(c[2]))
+        if arrows and (a != b).any():
+            length = float(np.hypot(*(b - a))) / k
+            tip = min(0.35, 4.0 * t / max(length, 1e-9))
+            cv2.arrowedLine(out, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), col, t, cv2.LINE_AA, _SHIFT, tip)
+        else:
+            cv2.line(out, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), col, t, cv2.LINE_AA, _SHIFT)
+    return out
+
+
+def view_segments(camera: MountedCamera, sensors: list[TactileSensor], T_world_cam: np.ndarray,
+                  T_world_sensor: dict[str, np.ndarray], pooled: dict[str, np.ndarray], scale: Scale) -> list[FrameSegments]:
+    """Segments of one camera for N frames, all sensors together (in sensor order)."""
+    parts = []
+    for s in sensors:
+        start, end, value = lift_shear(s, pooled[s.name], scale)
+        uv0, uv1, ok = project_segments(camera, T_world_cam, T_world_sensor[s.name], start, end)
+        parts.append((uv0, uv1, value, ok))
+    n = T_world_cam.shape[0]
+    out = []
+    for i in range(n):
+        keep = [p[3][i] for p in parts]
+        out.append(FrameSegments(np.concatenate([p[0][i][k] for p, k in zip(parts, keep)]),
+                                 np.concatenate([p[1][i][k] for p, k in zip(parts, keep)]),
+                                 np.concatenate([p[2][i][k] for p, k in zip(parts, keep)])))
+    return out
