@@ -25,6 +25,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .geometry.rig import MountedCamera, TactileSensor
+from .stats import Stats
 
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
 _COLORMAPS = {
@@ -44,6 +45,12 @@ class Scale:
     def __post_init__(self) -> None:
         if not (self.alpha_m_per_px > 0 and self.clip_px > 0):
             raise ConfigError(f"annotation scale needs alpha > 0 and clip > 0, got {self}")
+
+
+def task_scale(stats: Stats, task: str) -> Scale:
+    """The drawing scale of ``task`` from the stats (one scale per task, never per frame)."""
+    ts = stats.task(task)
+    return Scale(ts.alpha_m_per_px, ts.clip_px)
 
 
 def colormap_lut(name: str) -> np.ndarray:
@@ -132,6 +139,7 @@ class FrameSegments:
     start: np.ndarray  # (M, 2) float64
     end: np.ndarray  # (M, 2)
     value: np.ndarray  # (M,)
+    cell: np.ndarray | None = None  # (M,) which grid point: sensor index * rows * cols + cell index
 
 
 def draw_segments(image: np.ndarray, segs: FrameSegments, lut: np.ndarray, thickness: int | None = None,
@@ -162,15 +170,18 @@ def view_segments(camera: MountedCamera, sensors: list[TactileSensor], T_world_c
                   T_world_sensor: dict[str, np.ndarray], pooled: dict[str, np.ndarray], scale: Scale) -> list[FrameSegments]:
     """Segments of one camera for N frames, all sensors together (in sensor order)."""
     parts = []
+    offset = 0
     for s in sensors:
         start, end, value = lift_shear(s, pooled[s.name], scale)
         uv0, uv1, ok = project_segments(camera, T_world_cam, T_world_sensor[s.name], start, end)
-        parts.append((uv0, uv1, value, ok))
+        parts.append((uv0, uv1, value, ok, offset + np.arange(start.shape[0])))
+        offset += start.shape[0]
     n = T_world_cam.shape[0]
     out = []
     for i in range(n):
         keep = [p[3][i] for p in parts]
         out.append(FrameSegments(np.concatenate([p[0][i][k] for p, k in zip(parts, keep)]),
                                  np.concatenate([p[1][i][k] for p, k in zip(parts, keep)]),
-                                 np.concatenate([p[2][i][k] for p, k in zip(parts, keep)])))
+                                 np.concatenate([np.broadcast_to(p[2][i], k.shape)[k] for p, k in zip(parts, keep)]),
+                                 np.concatenate([p[4][k] for p, k in zip(parts, keep)])))
     return out

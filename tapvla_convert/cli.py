@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import RecordingError, TapvlaError
+from .errors import RecordingError, TapvlaError, WorkspaceError
 
 
 class _Group(click.Group):
@@ -148,6 +148,66 @@ def ingest(recordings: tuple[Path, ...], rig_path: Path, ws_root: Path, workers:
     _ingest_summary(rows, failures)
     if failures or any(r.status == "failed" for r in rows):
         sys.exit(RecordingError.exit_code)
+
+
+@main.command()
+@click.option("--workspace", "-w", "ws_root", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--exclude", multiple=True, metavar="EPISODE", help="Leave an episode out of the statistics (repeatable).")
+@click.option("--holdout-fraction", type=float, default=0.0, show_default=True,
+              help="Hold out this fraction of each task's episodes (chosen by a hash of the id: stable).")
+@click.option("--percentile", type=float, help="Override annotation.percentile (default from the rig config: 95).")
+@click.option("--clip-factor", type=float, help="Override annotation.clip_factor (default 2).")
+def stats(ws_root: Path, exclude: tuple[str, ...], holdout_fraction: float, percentile: float | None,
+          clip_factor: float | None) -> None:
+    """Per task: the 95th percentile of pooled shear magnitudes, alpha and clip -> stats.json, histograms."""
+    from .stats import format_table, run_stats
+
+    result, paths = run_stats(ws_root, exclude=exclude, holdout_fraction=holdout_fraction, percentile=percentile,
+                              clip_factor=clip_factor)
+    click.echo(format_table(result))  # ends with the warnings, if any
+    for p in paths:
+        click.echo(f"  wrote {p}")
+
+
+@main.command()
+@click.option("--workspace", "-w", "ws_root", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--workers", type=int, default=1, show_default=True, help="Episodes processed in parallel.")
+@click.option("--force", is_flag=True, help="Redo episodes already annotated.")
+@click.option("--no-preview", is_flag=True, help="Skip the preview contact sheets.")
+@click.option("--mp4", is_flag=True, help="Also write a preview MP4 per episode (all views side by side).")
+@click.option("--arrows", is_flag=True, help="Draw arrowheads in the previews.")
+def annotate(ws_root: Path, workers: int, force: bool, no_preview: bool, mp4: bool, arrows: bool) -> None:
+    """Project every frame's shear vectors into every camera; store the segments; preview sheets."""
+    from tqdm import tqdm
+
+    from .annotate import annotate_job
+    from .run import run_units
+    from .workspace import Workspace
+
+    ws = Workspace.open(ws_root)
+    episodes = ws.episodes()
+    if not episodes:
+        raise WorkspaceError(f"workspace {ws.root} has no episodes; run `tapvla ingest` first")
+    if not (ws.root / "stats.json").is_file():
+        raise WorkspaceError(f"workspace {ws.root} has no stats.json; run `tapvla stats -w {ws.root}` first")
+    with ws.lock("annotate"):
+        jobs = [(ws.root, e, force, not no_preview, mp4, arrows) for e in episodes]
+        results = [None] * len(jobs)
+        with tqdm(total=len(jobs), unit="episode", desc="annotate", disable=None) as bar:
+            for i, res in run_units(annotate_job, jobs, workers):
+                results[i] = res
+                bar.update(1)
+    failed = 0
+    click.echo(f"{'episode':40s} {'status':8s} {'frames':>7s} {'segments':>9s}")
+    for r in results:
+        click.echo(f"{r.episode:40s} {r.status:8s} {r.frames:7d} {r.segments:9d}")
+        if r.error:
+            failed += 1
+            click.secho(f"    {r.error}", fg="red")
+    if not no_preview:
+        click.echo(f"previews in {ws.root / 'previews'}")
+    if failed:
+        sys.exit(WorkspaceError.exit_code)
 
 
 def _ingest_summary(results: list, failures: dict) -> None:  # type: ignore[type-arg]

@@ -19,6 +19,7 @@ skips work whose manifest matches its inputs and parameters, and a killed run re
 
 from __future__ import annotations
 
+import copy
 import fcntl
 import hashlib
 import json
@@ -29,6 +30,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+import cv2
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
@@ -36,6 +39,7 @@ import yaml
 from . import __version__
 from .config import RigConfig
 from .errors import WorkspaceError
+from .resources import PKG_PREFIX, resolve_path
 
 FORMAT_VERSION = 1
 _TMP_PREFIX = ".tmp-"
@@ -116,6 +120,40 @@ def write_parquet(path: Path, table: pa.Table) -> None:
         raise
 
 
+def decode_stored_image(fmt: str, width: int, height: int, data: bytes) -> np.ndarray:
+    """An image row of the workspace -> RGB (or mono) uint8."""
+    if fmt in ("jpeg", "png"):
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise WorkspaceError(f"a stored {fmt} image cannot be decoded; the workspace is damaged")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if img.ndim == 3 else img
+    channels = {"rgb8": 3, "mono8": 1}.get(fmt)
+    if channels is None:
+        raise WorkspaceError(f"unknown stored image format {fmt!r}")
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    return np.frombuffer(data, np.uint8).reshape(shape)
+
+
+def portable_config(cfg: RigConfig) -> dict[str, Any]:
+    """The config as written, with the files it names made absolute, so the copy in the workspace
+    still finds them (``pkg:`` paths resolve anywhere and stay as they are)."""
+    data = copy.deepcopy(dict(cfg.raw))
+
+    def fix(node: dict[str, Any], key: str) -> None:
+        value = node.get(key)
+        if isinstance(value, str) and not value.startswith(PKG_PREFIX):
+            node[key] = str(resolve_path(value, cfg.base).resolve())
+
+    fix(data.get("robot", {}), "urdf")
+    for cam in data.get("cameras", []):
+        for part in ("intrinsics", "mount"):
+            if isinstance(cam.get(part), dict):
+                fix(cam[part], "file")
+    if isinstance(data.get("msg_paths"), list):
+        data["msg_paths"] = [v if v.startswith(PKG_PREFIX) else str(resolve_path(v, cfg.base).resolve()) for v in data["msg_paths"]]
+    return data
+
+
 class Workspace:
     """A workspace folder; open it with :meth:`create` (ingest) or :meth:`open` (later stages)."""
 
@@ -141,7 +179,7 @@ class Workspace:
         elif ws.root.exists() and any(p for p in ws.root.iterdir() if not p.name.startswith(".")):
             raise WorkspaceError(f"{ws.root} exists and is not a tapvla workspace (no workspace.json); give an empty or new folder")
         ws.root.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(ws.root / "rig.yaml", yaml.safe_dump(dict(cfg.raw), sort_keys=False).encode())
+        atomic_write_bytes(ws.root / "rig.yaml", yaml.safe_dump(portable_config(cfg), sort_keys=False).encode())
         atomic_write_json(info_path, {"format_version": FORMAT_VERSION, "tool_version": __version__,
                                       "rig_digest": digest, "rig_source": cfg.source})
         return ws
@@ -234,6 +272,29 @@ class Workspace:
             except (OSError, json.JSONDecodeError):
                 continue
         return out
+
+    def frames(self, episode_id: str, columns: list[str] | None = None) -> pa.Table:
+        """The frame table of an episode (optionally only some columns)."""
+        path = self.episode_dir(episode_id) / "frames.parquet"
+        if not path.is_file():
+            raise WorkspaceError(f"episode {episode_id} has no frame table at {path}; run `tapvla ingest` again")
+        try:
+            return pq.read_table(path, columns=columns)
+        except (OSError, pa.ArrowException) as exc:
+            raise WorkspaceError(f"{path} cannot be read ({exc}); rerun `tapvla ingest --force` on its recording") from None
+
+    def iter_images(self, episode_id: str, kind: str, name: str, wanted: set[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """``(frame_index, RGB image)`` of one camera (``kind="cameras"``) or gel (``"tactile"``), in frame
+        order, one row group at a time (``wanted``: only these frames)."""
+        path = self.episode_dir(episode_id) / kind / f"{safe_name(name)}.parquet"
+        if not path.is_file():
+            raise WorkspaceError(f"episode {episode_id} has no images of {name} at {path}")
+        f = pq.ParquetFile(path)
+        for g in range(f.num_row_groups):
+            rows = f.read_row_group(g).to_pydict()
+            for i, fi in enumerate(rows["frame_index"]):
+                if wanted is None or fi in wanted:
+                    yield fi, decode_stored_image(rows["format"][i], rows["width"][i], rows["height"][i], rows["data"][i])
 
     def episodes(self) -> list[str]:
         """Ids of every ingested episode, in a stable order."""

@@ -83,9 +83,13 @@ def mean_pool(field: np.ndarray, rows: int, cols: int) -> np.ndarray:
     differ by at most one pixel, and each is averaged over its own real pixels.
     """
     h, w = field.shape[:2]
-    if h % rows == 0 and w % cols == 0 and field.ndim == 3 and field.shape[2] <= 4 and field.dtype in (np.float32, np.float64):
-        # Equal cells: OpenCV's area resize by an integer factor is exactly the block mean, 25x faster.
+    if h % rows == 0 and w % cols == 0 and field.ndim == 3 and field.shape[2] <= 4 and field.dtype == np.float32:
+        # Equal cells of a float32 field (the optical flow): OpenCV's area resize by an integer factor is the
+        # block mean to float32 precision (~1e-8 px), 25x faster than numpy; float64 fields take the exact path.
         return cv2.resize(field, (cols, rows), interpolation=cv2.INTER_AREA).astype(np.float64).reshape(rows, cols, -1)
+    if h % rows == 0 and w % cols == 0:
+        cells = np.asarray(field, dtype=np.float64).reshape((rows, h // rows, cols, w // cols) + field.shape[2:])
+        return cells.mean(axis=(1, 3))
     re, ce = pool_cells(h, rows), pool_cells(w, cols)
     # Sum with a cumulative table so pooling is O(HW) whatever the grid.
     integral = np.zeros((h + 1, w + 1) + field.shape[2:], dtype=np.float64)
