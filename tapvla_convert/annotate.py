@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import __version__
-from .annotation import FrameSegments, Scale, colormap_lut, task_scale, draw_segments, view_segments
+from .annotation import FrameSegments, Scale, colormap_lut, draw_segments, lift_all, task_scale, view_segments
 from .config import RigConfig, load_rig
 from .errors import WorkspaceError
 from .geometry.calibration_io import Intrinsics
@@ -79,15 +79,15 @@ def pooled_of(cfg: RigConfig, frames: pa.Table) -> dict[str, np.ndarray]:
 
 def episode_segments(cfg: RigConfig, geometry: RigGeometry, frames: pa.Table, scale: Scale) -> dict[str, list[FrameSegments]]:
     """Every camera's segments for every frame of an episode (batched FK and projection)."""
-    pooled = pooled_of(cfg, frames)
     sensors = [geometry.sensors[t.name] for t in cfg.tactile]
+    lifted = lift_all(sensors, pooled_of(cfg, frames), scale)
     out = {}
     for cam in cfg.cameras:
         q, width = frame_inputs(cfg, frames, cam.name)
         poses = geometry.poses(q, width)
         mounted = geometry.cameras[cam.name]
         out[cam.name] = view_segments(mounted, sensors, poses[f"camera:{cam.name}"],
-                                      {s.name: poses[f"sensor:{s.name}"] for s in sensors}, pooled, scale)
+                                      {s.name: poses[f"sensor:{s.name}"] for s in sensors}, lifted)
     return out
 
 

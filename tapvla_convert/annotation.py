@@ -166,13 +166,21 @@ def draw_segments(image: np.ndarray, segs: FrameSegments, lut: np.ndarray, thick
     return out
 
 
+Lifted = dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def lift_all(sensors: list[TactileSensor], pooled: dict[str, np.ndarray], scale: Scale) -> Lifted:
+    """:func:`lift_shear` of every sensor: done once per frame, shared by every view."""
+    return {s.name: lift_shear(s, pooled[s.name], scale) for s in sensors}
+
+
 def view_segments(camera: MountedCamera, sensors: list[TactileSensor], T_world_cam: np.ndarray,
-                  T_world_sensor: dict[str, np.ndarray], pooled: dict[str, np.ndarray], scale: Scale) -> list[FrameSegments]:
+                  T_world_sensor: dict[str, np.ndarray], lifted: Lifted) -> list[FrameSegments]:
     """Segments of one camera for N frames, all sensors together (in sensor order)."""
     parts = []
     offset = 0
     for s in sensors:
-        start, end, value = lift_shear(s, pooled[s.name], scale)
+        start, end, value = lifted[s.name]
         uv0, uv1, ok = project_segments(camera, T_world_cam, T_world_sensor[s.name], start, end)
         parts.append((uv0, uv1, value, ok, offset + np.arange(start.shape[0])))
         offset += start.shape[0]

@@ -17,7 +17,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .annotation import Scale, colormap_lut, draw_segments, task_scale, view_segments
+from .annotation import Scale, colormap_lut, draw_segments, lift_all, task_scale, view_segments
 from .config import RigConfig, load_rig
 from .errors import ConfigError
 from .geometry.calibration_io import Intrinsics
@@ -67,14 +67,22 @@ class TactileAnnotator:
         ``joints_per_camera`` can give each camera its own state (cameras not in sync)."""
         out = {}
         sensors = list(self.geometry.sensors.values())
-        pooled = {name: p[None] for name, p in self.pooled.items()}
+        lifted = lift_all(sensors, {name: p[None] for name, p in self.pooled.items()}, self.scale)
+        shared = None
         for name, img in images.items():
             if name not in self.geometry.cameras:
                 raise ConfigError(f"camera {name!r} is not in the rig config (cameras: {', '.join(self.geometry.cameras)})")
-            qc, wc = (joints_per_camera or {}).get(name, (q, gripper_width))
-            width = None if wc is None else np.array([wc], dtype=np.float64)
-            poses = self.geometry.poses(np.asarray(qc, dtype=np.float64)[None], width)
+            if joints_per_camera and name in joints_per_camera:
+                qc, wc = joints_per_camera[name]
+                poses = self._poses(qc, wc)
+            else:
+                shared = shared or self._poses(q, gripper_width)  # one FK for every camera that shares the state
+                poses = shared
             (segs,) = view_segments(self.geometry.cameras[name], sensors, poses[f"camera:{name}"],
-                                    {s.name: poses[f"sensor:{s.name}"] for s in sensors}, pooled, self.scale)
+                                    {s.name: poses[f"sensor:{s.name}"] for s in sensors}, lifted)
             out[name] = draw_segments(img, segs, self.lut, arrows=self.arrows)
         return out
+
+    def _poses(self, q: np.ndarray, width: float | None) -> dict[str, np.ndarray]:
+        w = None if width is None else np.array([width], dtype=np.float64)
+        return self.geometry.poses(np.asarray(q, dtype=np.float64)[None], w)

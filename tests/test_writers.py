@@ -182,11 +182,13 @@ def test_anyreader_values_round_trip(recordings: dict[str, Path], fmt: str) -> N
     assert (static.header.frame_id, static.child_frame_id) == ("world", "panda_link0")
 
 
-def test_ros1_header_seq_counts_per_frame(recordings: dict[str, Path]) -> None:
+def test_ros1_header_seq_counts_per_topic(recordings: dict[str, Path]) -> None:
+    # A ROS 1 publisher numbers its own messages, whatever frame_id other topics share.
     data = read_all(recordings["bag"])
-    assert [x[2].header.seq for x in data["/wrist/image_bgr"]] == [0, 2, 4]  # shared with the JPEG topic
-    assert [x[2].header.seq for x in data["/camera/color/image_raw"]] == [0, 2, 4]  # shared with camera_info
-    assert [x[2].header.seq for x in data["/joint_states"]] == [0, 2, 4]  # frame "" shared with FrankaState
+    assert [x[2].header.seq for x in data["/wrist/image_bgr"]] == [0, 1, 2]  # same frame as the JPEG topic
+    assert [x[2].header.seq for x in data["/camera/color/image_raw"]] == [0, 1, 2]  # same frame as camera_info
+    assert [x[2].header.seq for x in data["/camera/color/camera_info"]] == [0, 1, 2]
+    assert [x[2].header.seq for x in data["/joint_states"]] == [0, 1, 2]  # frame "" shared with FrankaState
 
 
 # --------------------------------------------------------------------------- MCAP layout

@@ -7,6 +7,7 @@ camera) is ``FK(link) @ T_link_cam``. Sensor poses are ``FK(finger link) @ T_lin
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Mapping
 
@@ -43,11 +44,17 @@ class TactileSensor:
     rows: int
     cols: int
 
-    def grid_points(self) -> np.ndarray:
-        """Start points ``(rows, cols, 3)`` of the drawn vectors in the sensor frame: cell centres on the gel (z = 0)."""
+    @functools.cached_property
+    def _grid(self) -> np.ndarray:
         centres = cell_centres_px(self.plane.width_px, self.plane.height_px, self.rows, self.cols)
         xy = self.plane.pixel_to_sensor(centres)
-        return np.concatenate([xy, np.zeros(xy.shape[:-1] + (1,))], axis=-1)
+        grid = np.concatenate([xy, np.zeros(xy.shape[:-1] + (1,))], axis=-1)
+        grid.setflags(write=False)
+        return grid
+
+    def grid_points(self) -> np.ndarray:
+        """Start points ``(rows, cols, 3)`` of the drawn vectors in the sensor frame: cell centres on the gel (z = 0)."""
+        return self._grid
 
 
 class RigGeometry:
