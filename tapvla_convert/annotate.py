@@ -162,6 +162,21 @@ def _tactile_with_field(img: np.ndarray, pooled: np.ndarray, gain: float = 4.0) 
     return out
 
 
+def _zoom(img: np.ndarray, segs: FrameSegments, height: int) -> np.ndarray:
+    """A square crop around the drawn vectors, enlarged (nearest neighbour, so pixels stay honest)."""
+    h, w = img.shape[:2]
+    if len(segs.start) == 0:
+        return np.zeros((height, height, 3), np.uint8)
+    pts = np.concatenate([segs.start, segs.end])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    side = int(max(32, 1.6 * (hi - lo).max()))
+    cx, cy = (lo + hi) / 2
+    x0 = int(np.clip(cx - side / 2, 0, max(0, w - side)))
+    y0 = int(np.clip(cy - side / 2, 0, max(0, h - side)))
+    crop = img[y0:y0 + side, x0:x0 + side]
+    return cv2.resize(crop, (height, height), interpolation=cv2.INTER_NEAREST)
+
+
 def _label(img: np.ndarray, text: str) -> np.ndarray:
     out = img.copy()
     cv2.rectangle(out, (0, 0), (min(out.shape[1], 8 * len(text) + 8), 18), (0, 0, 0), -1)
@@ -177,7 +192,8 @@ def _fit(img: np.ndarray, height: int) -> np.ndarray:
 
 def write_preview_sheet(ws: Workspace, cfg: RigConfig, episode_id: str, frames: pa.Table,
                         segs: dict[str, list[FrameSegments]], lut: np.ndarray, arrows: bool, height: int = 200) -> Path:
-    """``previews/<episode>.png``: rows = moments; every annotated view, then both gels with their pooled fields."""
+    """``previews/<episode>.png``: rows = moments; every annotated view and a zoom on its vectors, then both
+    gels with their pooled fields."""
     n = frames.num_rows
     moments = _moments(n)
     wanted = set(moments)
@@ -187,8 +203,11 @@ def write_preview_sheet(ws: Workspace, cfg: RigConfig, episode_id: str, frames: 
     t_s = frames.column("time_s").to_pylist()
     rows = []
     for k in moments:
-        tiles = [_label(_fit(draw_segments(views[c.name][k], segs[c.name][k], lut, arrows=arrows), height), f"{c.name}  t={t_s[k]:.1f}s")
-                 for c in cfg.cameras]
+        tiles = []
+        for c in cfg.cameras:
+            drawn = draw_segments(views[c.name][k], segs[c.name][k], lut, arrows=arrows)
+            tiles.append(_label(_fit(drawn, height), f"{c.name}  t={t_s[k]:.1f}s"))
+            tiles.append(_label(_zoom(drawn, segs[c.name][k], height), f"{c.name} zoom"))
         tiles += [_label(_fit(_tactile_with_field(gels[t.name][k], pooled[t.name][k]), height), f"gel {t.name} (x4)")
                   for t in cfg.tactile]
         rows.append(np.concatenate(tiles, axis=1))
