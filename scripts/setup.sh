@@ -8,7 +8,11 @@ VENV=${VENV:-.venv}
 if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
-"$VENV/bin/python" -m pip install -q --upgrade pip
-"$VENV/bin/python" -m pip install -q "${TORCH_SPEC:-torch==2.13.0}"
-"$VENV/bin/python" -m pip install -q -e ".[test]"
+pip_install() {
+  # Quiet, but keep real errors: drop only the notices about local package folders that do not exist.
+  "$VENV/bin/python" -m pip install -q "$@" 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
+}
+pip_install --upgrade pip
+pip_install "${TORCH_SPEC:-torch==2.13.0}"
+pip_install -e ".[test]"
 echo "ready: $VENV ($("$VENV/bin/tapvla" --version))"

@@ -27,7 +27,6 @@ from typing import Any
 
 import jsonschema
 import numpy as np
-import yaml
 from jsonschema.exceptions import ValidationError, best_match
 
 from .errors import CalibrationError, ConfigError, RecordingError
@@ -43,6 +42,7 @@ from .geometry.calibration_io import (
 from .geometry.sensor import SensorPlane
 from .geometry.transforms import UNIT_TOLERANCE, make_transform, normalize_quaternion
 from .resources import data_dir, resolve_path
+from .yamlfile import read_yaml
 
 #: At most this many problems are listed in one error; the rest are counted.
 MAX_REPORTED = 10
@@ -322,21 +322,7 @@ def load_rig(path: Path) -> RigConfig:
     """Read, validate and build the rig config in the YAML file ``path``."""
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{source}: rig config not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{source}: is a folder; give the rig config's YAML file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{source}: cannot read the rig config: {exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"{source}: invalid YAML{at}: {problem}") from None
+    data = read_yaml(path, "rig config", ConfigError)
     if not isinstance(data, dict):
         got = "an empty file" if data is None else f"{_kind(data)}"
         raise ConfigError(f"{source}: a rig config must be a YAML mapping of keys (fps, robot, cameras, ...), got {got}")

@@ -28,6 +28,7 @@ from .config import RigConfig, StreamSource, ros2_type
 from .errors import RecordingError, TapvlaError
 from .geometry.calibration_io import intrinsics_from_camera_info_msg
 from .sources import open_recording
+from .sources.base import Stamp
 from .sources.decode import compressed_bytes, compressed_format, decode_image, field_value
 from .sync import Selection, common_span, frame_grid, select, sort_stamps, take
 from .tactile import ShearEstimator
@@ -262,8 +263,15 @@ def _first_pass(rec: Any, cfg: RigConfig, streams: list[Stream], timings: Timing
                    ({cfg.split.topic} if cfg.split else set()))
     intrinsics: dict[str, Any] = {c.name: _intrinsics_json(c.intrinsics, "file") for c in cfg.cameras if c.intrinsics}
     markers: list[int] = []
+    image_topics = sorted({s.source.topic for s in streams if s.image})
     t = time.perf_counter()
-    for m in rec.messages(small):
+    # One pass: the small streams decoded, the image streams only for their header stamps.
+    for m in rec.scan(small, image_topics):
+        if isinstance(m, Stamp):
+            for s in by_topic[m.topic]:
+                stamp = m.stamp_ns if s.source.stamp == "header" else m.log_ns
+                series[s.name].stamps.append(_stamp(stamp, m.log_ns, s.source, f"{rec.path} topic {m.topic}"))
+            continue
         where = f"{rec.path} topic {m.topic} at log time {m.log_ns}"
         if m.topic in info_topics and info_topics[m.topic] not in intrinsics:
             intrinsics[info_topics[m.topic]] = _intrinsics_json(intrinsics_from_camera_info_msg(m.msg, where), m.topic)
@@ -276,12 +284,6 @@ def _first_pass(rec: Any, cfg: RigConfig, streams: list[Stream], timings: Timing
                 ser.values.append(_joint_values(m.msg, s.source, cfg.robot.arm_joints, where))
             else:
                 ser.values.append(_scalar_value(m.msg, s.source, where))
-    image_topics = sorted({s.source.topic for s in streams if s.image})
-    header = {s.source.topic: s.source.stamp == "header" for s in streams if s.image}
-    for st in rec.stamps(image_topics, header=True):
-        for s in by_topic[st.topic]:
-            stamp = st.stamp_ns if header[st.topic] else st.log_ns
-            series[s.name].stamps.append(_stamp(stamp, st.log_ns, s.source, f"{rec.path} topic {st.topic}"))
     timings.read += time.perf_counter() - t
     missing = [c.name for c in cfg.cameras if c.name not in intrinsics]
     if missing:

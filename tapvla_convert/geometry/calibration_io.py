@@ -46,9 +46,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..errors import CalibrationError
+from ..yamlfile import read_yaml
 from .transforms import camera_link_to_optical, make_transform, normalize_quaternion
 
 #: Distortion models we can project with, and how many coefficients each takes.
@@ -146,18 +146,7 @@ def _numbers(value: Any, count: int | None, where: str, what: str) -> np.ndarray
 
 def _load_yaml_mapping(path: Path, what: str) -> dict[str, Any]:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: {what} not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: cannot read {what}: {exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise CalibrationError(f"{path}: invalid YAML{at}: {getattr(exc, 'problem', None) or exc}") from None
+    data = read_yaml(path, what, CalibrationError)
     if not isinstance(data, dict):
         raise CalibrationError(f"{path}: a {what} must be a YAML mapping, got {type(data).__name__}")
     return data

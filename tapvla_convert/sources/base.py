@@ -91,6 +91,8 @@ class Recording(Protocol):
 
     def stamps(self, topics: Iterable[str], *, header: bool = True) -> Iterator[Stamp]: ...
 
+    def scan(self, decode: Iterable[str], stamp_only: Iterable[str]) -> Iterator[Message | Stamp]: ...
+
     def close(self) -> None: ...
 
     def __enter__(self) -> Self: ...
@@ -213,6 +215,11 @@ class MergedRecording(RecordingBase):
         wanted = self._wanted(topics)
         streams = [p.stamps([t for t in wanted if t in p.topics()], header=header) for p in self.parts]
         return heapq.merge(*streams, key=lambda s: s.log_ns)
+
+    def scan(self, decode: Iterable[str], stamp_only: Iterable[str]) -> Iterator[Message | Stamp]:
+        dec, only = self._wanted(decode), self._wanted(stamp_only)
+        streams = [p.scan([t for t in dec if t in p.topics()], [t for t in only if t in p.topics()]) for p in self.parts]
+        return heapq.merge(*streams, key=lambda m: m.log_ns)
 
     def close(self) -> None:
         for part in self.parts:

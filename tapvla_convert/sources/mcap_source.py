@@ -392,6 +392,26 @@ class McapRecording(RecordingBase):
                 self._decoder(channel)
         return self._stamps(wanted, header)
 
+    def scan(self, decode: Iterable[str], stamp_only: Iterable[str]) -> Iterator[Message | Stamp]:
+        """One pass: decoded messages of ``decode`` and header stamps of ``stamp_only``, in log-time order."""
+        dec = self._wanted(decode)
+        only = self._wanted(stamp_only)
+        for channel in self._channels_of(dec + only):
+            self._decoder(channel)
+        return self._scan(set(dec), dec + only)
+
+    def _scan(self, dec: set[str], wanted: list[str]) -> Iterator[Message | Stamp]:
+        for channel, message in self._iter(wanted):
+            d = self._decoder(channel)
+            if channel.topic in dec:
+                d, msg = self._decode(channel, d, message)
+                yield Message(channel.topic, d.msgtype, stamp_of(msg), message.log_time, msg)
+            elif d.header is True:
+                yield Stamp(channel.topic, header_stamp_cdr(message.data), message.log_time)
+            else:
+                stamp = stamp_of(self._decode(channel, d, message)[1]) if d.header is None else None
+                yield Stamp(channel.topic, stamp, message.log_time)
+
     def _stamps(self, wanted: list[str], header: bool) -> Iterator[Stamp]:
         for channel, message in self._iter(wanted):
             if not header:

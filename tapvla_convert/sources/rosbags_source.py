@@ -216,6 +216,26 @@ class RosbagsRecording(RecordingBase):
         layout = {id(c): self._header_layout(c) for c in conns} if header else {}
         return self._stamps(conns, layout, header)
 
+    def scan(self, decode: Iterable[str], stamp_only: Iterable[str]) -> Iterator[Message | Stamp]:
+        """One pass: decoded messages of ``decode`` and header stamps of ``stamp_only``, in log-time order."""
+        dec = self._connections(self._wanted(decode))
+        only = self._connections(self._wanted(stamp_only))
+        for conn in dec:
+            self._store_for(conn)
+        layout = {id(c): self._header_layout(c) for c in only}
+        return self._scan({id(c) for c in dec}, dec + only, layout)
+
+    def _scan(self, dec: set[int], conns: list[Connection], layout: dict[int, bool | None]) -> Iterator[Message | Stamp]:
+        read_header = header_stamp_ros1 if self._ros1 else header_stamp_cdr
+        for conn, log_ns, raw in self._raw(conns):
+            if id(conn) in dec:
+                msg = self._decode(conn, log_ns, raw)
+                yield Message(conn.topic, ros2_name(conn.msgtype), stamp_of(msg), log_ns, msg)
+                continue
+            kind = layout.get(id(conn), False)
+            stamp = read_header(raw) if kind is True else stamp_of(self._decode(conn, log_ns, raw)) if kind is None else None
+            yield Stamp(conn.topic, stamp, log_ns)
+
     def _stamps(self, conns: list[Connection], layout: dict[int, bool | None], header: bool) -> Iterator[Stamp]:
         read_header = header_stamp_ros1 if self._ros1 else header_stamp_cdr
         for conn, log_ns, raw in self._raw(conns):
