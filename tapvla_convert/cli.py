@@ -210,6 +210,47 @@ def annotate(ws_root: Path, workers: int, force: bool, no_preview: bool, mp4: bo
         sys.exit(WorkspaceError.exit_code)
 
 
+def _parse_size(value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    h, sep, w = value.lower().partition("x")
+    if not sep or not h.isdigit() or not w.isdigit() or int(h) < 2 or int(w) < 2:
+        raise click.BadParameter(f"expected HxW such as 224x224, got {value!r}", param_hint="--resize")
+    return int(h), int(w)
+
+
+@main.command()
+@click.option("--workspace", "-w", "ws_root", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--output", "-o", "out", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="The dataset folder to write (LeRobot root).")
+@click.option("--format", "fmt", type=click.Choice(["lerobot-v3"]), default="lerobot-v3", show_default=True)
+@click.option("--variant", type=click.Choice(["tap", "vision", "tap+clean", "tactile-views", "tactile-features"]),
+              default="tap", show_default=True, help="Which of the paper's conditions the images carry.")
+@click.option("--resize", metavar="HxW", help="Resize every camera view, drawing the annotation at that size (e.g. 224x224).")
+@click.option("--camera-name", "camera_names", multiple=True, metavar="CAMERA=KEY",
+              help="Feature name of a camera: observation.images.KEY (repeatable).")
+@click.option("--codec", type=click.Choice(["av1", "h264"]), default="av1", show_default=True)
+@click.option("--crf", type=int, default=30, show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace an existing dataset at --output.")
+def export(ws_root: Path, out: Path, fmt: str, variant: str, resize: str | None, camera_names: tuple[str, ...],
+           codec: str, crf: int, overwrite: bool) -> None:
+    """Workspace -> LeRobot dataset (v3.0), the annotated views encoded once."""
+    from .export import export_dataset
+    from .export.video import VideoSettings
+
+    names = {}
+    for item in camera_names:
+        cam, sep, key = item.partition("=")
+        if not sep or not cam or not key:
+            raise click.BadParameter(f"expected CAMERA=KEY, got {item!r}", param_hint="--camera-name")
+        names[cam] = key
+    summary = export_dataset(ws_root, out, fmt=fmt, variant=variant, resize=_parse_size(resize), camera_names=names,
+                             video=VideoSettings(codec=codec, crf=crf), overwrite=overwrite,
+                             progress=lambda e: click.echo(f"  exported {e}"))
+    click.echo(f"wrote {summary.root}: {summary.episodes} episode(s), {summary.frames} frame(s), {summary.tasks} task(s); "
+               f"image features: {', '.join(summary.features)}")
+
+
 def _ingest_summary(results: list, failures: dict) -> None:  # type: ignore[type-arg]
     click.echo(f"{'recording':40s} {'status':8s} {'episodes':>8s} {'frames':>7s}  dropped frames")
     for r in results:

@@ -1,0 +1,94 @@
+"""Export: a workspace -> a LeRobot dataset, written into a temporary folder and renamed at the end.
+
+>>> export_dataset(Path("work"), Path("datasets/medicine"), variant="tap")   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from ..config import load_rig
+from ..errors import ExportError
+from ..stats import load_stats
+from ..workspace import Workspace
+from .frames import VARIANTS, views_for
+from .lerobot_v3 import LeRobotV3Writer, Limits
+from .video import VideoSettings
+
+FORMATS = ("lerobot-v3",)
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    root: Path
+    episodes: int
+    frames: int
+    tasks: int
+    features: list[str]
+
+
+def _action_names(joints: tuple[str, ...], dim: int) -> list[str]:
+    names = [f"delta_{j}" for j in joints]
+    if dim == len(names) + 1:
+        names.append("gripper")
+    elif dim != len(names):
+        names = [f"action_{i}" for i in range(dim)]
+    return names
+
+
+def export_dataset(ws_root: Path, out: Path, *, fmt: str = "lerobot-v3", variant: str = "tap",
+                   resize: tuple[int, int] | None = None, camera_names: dict[str, str] | None = None,
+                   video: VideoSettings = VideoSettings(), overwrite: bool = False, limits: Limits = Limits(),
+                   progress: Callable[[str], None] | None = None) -> ExportSummary:
+    """Write the dataset at ``out``; an existing one is only replaced with ``overwrite``."""
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown format {fmt!r}; this version writes {', '.join(FORMATS)}")
+    if variant not in VARIANTS:
+        raise ExportError(f"unknown variant {variant!r}; use one of {', '.join(VARIANTS)}")
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ExportError(f"{out} exists; give --overwrite to replace it, or another --output folder")
+    ws = Workspace.open(ws_root)
+    cfg = load_rig(ws.rig_path())
+    episodes = ws.episodes()
+    if not episodes:
+        raise ExportError(f"workspace {ws.root} has no episodes; run `tapvla ingest` first")
+    colormap = load_stats(ws.root / "stats.json").colormap if variant in ("tap", "tap+clean") else "turbo"
+    manifests = {e["id"]: m for m in ws.manifests("ingest") for e in m["episodes"]}
+    first = manifests[episodes[0]]
+    sizes = {("cameras", n): (c["width"], c["height"]) for n, c in first["cameras"].items()}
+    sizes |= {("tactile", n): (t["width"], t["height"]) for n, t in first["tactile"].items()}
+    views = views_for(cfg, variant, sizes, camera_names, resize)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".tmp-{os.getpid()}-{out.name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    with ws.lock("export"):
+        n_action = len(ws.frames(episodes[0], ["action"]).column(0)[0].as_py())
+        writer = LeRobotV3Writer(tmp, cfg, views, _action_names(cfg.robot.arm_joints, n_action), cfg.fps, video, limits)
+        try:
+            for eid in episodes:
+                m = manifests[eid]
+                got = {("cameras", n): (c["width"], c["height"]) for n, c in m["cameras"].items()}
+                if any(got[k] != sizes[k] for k in got if k in sizes):
+                    raise ExportError(f"episode {eid}: camera image sizes {got} differ from the first episode's {sizes}; "
+                                      "export them separately or use --resize")
+                writer.add_episode(ws, eid, colormap)
+                if progress:
+                    progress(eid)
+            writer.finish()
+        except BaseException:
+            writer.abort()
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    if out.exists():
+        old = out.parent / f".old-{os.getpid()}-{out.name}"
+        out.rename(old)
+        tmp.rename(out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.rename(out)
+    return ExportSummary(out, len(writer.episodes), writer.total_frames, len(writer.tasks), [v.key for v in views])

@@ -1,0 +1,285 @@
+"""A streaming writer of LeRobot v3.0 datasets (what lerobot 0.4.x reads).
+
+Layout (``docs/lerobot_formats.md``)::
+
+    meta/info.json  meta/stats.json  meta/tasks.parquet
+    meta/episodes/chunk-000/file-000.parquet
+    data/chunk-CCC/file-FFF.parquet              many episodes per file, rotated by size
+    videos/<key>/chunk-CCC/file-FFF.mp4          many episodes per file, rotated by size
+
+Frames stream from the workspace through the encoders; only the current episode's
+numbers (state, action) and its sampled stats images are held in memory.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .. import __version__
+from ..config import RigConfig
+from ..errors import ExportError
+from ..workspace import Workspace, atomic_write_bytes
+from . import stats as fstats
+from .frames import View, episode_images
+from .video import VideoSettings, VideoWriter
+
+CODEBASE_VERSION = "v3.0"
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+
+
+@dataclass(frozen=True)
+class Limits:
+    chunks_size: int = 1000  # files per chunk folder
+    data_files_size_in_mb: int = 100
+    video_files_size_in_mb: int = 200
+
+
+@dataclass
+class _Slot:
+    """The file a stream is writing into: chunk and file index, and what it holds so far."""
+
+    chunk: int = 0
+    file: int = 0
+
+    def advance(self, chunks_size: int) -> None:
+        self.file += 1
+        if self.file == chunks_size:
+            self.chunk, self.file = self.chunk + 1, 0
+
+
+@dataclass
+class EpisodeRecord:
+    index: int
+    task: str
+    length: int
+    data: tuple[int, int]
+    from_index: int
+    videos: dict[str, tuple[int, int, float, float]] = field(default_factory=dict)
+    stats: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+
+
+def _data_schema(n_state: int, n_action: int) -> pa.Schema:
+    fields = [("observation.state", pa.list_(pa.float32(), n_state)), ("action", pa.list_(pa.float32(), n_action)),
+              ("timestamp", pa.float32()), ("frame_index", pa.int64()), ("episode_index", pa.int64()),
+              ("index", pa.int64()), ("task_index", pa.int64())]
+    hf = {"observation.state": {"feature": {"dtype": "float32", "_type": "Value"}, "length": n_state, "_type": "List"},
+          "action": {"feature": {"dtype": "float32", "_type": "Value"}, "length": n_action, "_type": "List"},
+          "timestamp": {"dtype": "float32", "_type": "Value"}}
+    hf |= {k: {"dtype": "int64", "_type": "Value"} for k in ("frame_index", "episode_index", "index", "task_index")}
+    # The Hugging Face `datasets` library reads its feature types from this metadata.
+    meta = {b"huggingface": json.dumps({"info": {"features": hf}}).encode()}
+    return pa.schema(fields, metadata=meta)
+
+
+class LeRobotV3Writer:
+    """Writes episodes one after another into ``root`` (a fresh folder)."""
+
+    def __init__(self, root: Path, cfg: RigConfig, views: list[View], action_names: list[str], fps: int,
+                 video: VideoSettings = VideoSettings(), limits: Limits = Limits(), robot_type: str = "franka_panda") -> None:
+        self.root = Path(root)
+        self.cfg = cfg
+        self.views = views
+        self.fps = fps
+        self.video = video
+        self.limits = limits
+        self.robot_type = robot_type
+        self.state_names = list(cfg.robot.arm_joints)
+        self.action_names = action_names
+        self.schema = _data_schema(len(self.state_names), len(action_names))
+        self.tasks: dict[str, int] = {}
+        self.episodes: list[EpisodeRecord] = []
+        self.total_frames = 0
+        self._data_slot = _Slot()
+        self._data_writer: pq.ParquetWriter | None = None
+        self._data_rows_in_file = 0
+        self._video_slot = {v.key: _Slot() for v in views}
+        self._video_writer: dict[str, VideoWriter | None] = {v.key: None for v in views}
+
+    # --- files --------------------------------------------------------------------------------
+    def _data_path(self) -> Path:
+        return self.root / DATA_PATH.format(chunk_index=self._data_slot.chunk, file_index=self._data_slot.file)
+
+    def _video_path(self, key: str) -> Path:
+        s = self._video_slot[key]
+        return self.root / VIDEO_PATH.format(video_key=key, chunk_index=s.chunk, file_index=s.file)
+
+    def _data(self) -> pq.ParquetWriter:
+        if self._data_writer is None:
+            path = self._data_path()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._data_writer = pq.ParquetWriter(path, self.schema, compression="snappy")
+        return self._data_writer
+
+    def _video(self, view: View) -> VideoWriter:
+        w = self._video_writer[view.key]
+        if w is None:
+            path = self._video_path(view.key)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            w = VideoWriter(path, view.size[0], view.size[1], self.fps, self.video)
+            self._video_writer[view.key] = w
+        return w
+
+    def _rotate(self) -> None:
+        """Start new files once the current ones passed their size limit (between episodes only)."""
+        if self._data_writer is not None and self._data_path().stat().st_size > self.limits.data_files_size_in_mb * 1e6:
+            self._data_writer.close()
+            self._data_writer = None
+            self._data_slot.advance(self.limits.chunks_size)
+        for v in self.views:
+            w = self._video_writer[v.key]
+            if w is not None and w.path.stat().st_size > self.limits.video_files_size_in_mb * 1e6:
+                w.close()
+                self._video_writer[v.key] = None
+                self._video_slot[v.key].advance(self.limits.chunks_size)
+
+    # --- episodes -----------------------------------------------------------------------------
+    def add_episode(self, ws: Workspace, episode_id: str, colormap: str) -> EpisodeRecord:
+        frames = ws.frames(episode_id, ["frame_index", "joint_positions", "action", "instruction"])
+        n = frames.num_rows
+        if n == 0:
+            raise ExportError(f"episode {episode_id} has no frames")
+        state = np.asarray(frames.column("joint_positions").to_pylist(), dtype=np.float32)
+        action = np.asarray(frames.column("action").to_pylist(), dtype=np.float32)
+        if action.shape[1] != len(self.action_names):
+            raise ExportError(f"episode {episode_id} has {action.shape[1]}-dim actions, the dataset {len(self.action_names)}")
+        task = frames.column("instruction")[0].as_py()
+        task_index = self.tasks.setdefault(task, len(self.tasks))
+        ep = len(self.episodes)
+        record = EpisodeRecord(ep, task, n, (self._data_slot.chunk, self._data_slot.file), self.total_frames)
+        starts = {}
+        for v in self.views:
+            w = self._video(v)
+            starts[v.key] = w.frames
+        sample = set(fstats.sample_indices(n))
+        sampled: dict[str, list[np.ndarray]] = {v.key: [] for v in self.views}
+        k = -1
+        for k, images in enumerate(episode_images(ws, episode_id, self.views, colormap)):
+            for v in self.views:
+                self._video(v).write(images[v.key])
+                if k in sample:
+                    sampled[v.key].append(images[v.key])
+        if k + 1 != n:
+            raise ExportError(f"episode {episode_id}: {k + 1} images for {n} frames; re-ingest it")
+        for v in self.views:
+            w = self._video(v)
+            slot = self._video_slot[v.key]
+            record.videos[v.key] = (slot.chunk, slot.file, starts[v.key] / self.fps, w.frames / self.fps)
+        idx = np.arange(n, dtype=np.int64)
+        table = pa.table({
+            "observation.state": pa.FixedSizeListArray.from_arrays(pa.array(state.ravel()), state.shape[1]),
+            "action": pa.FixedSizeListArray.from_arrays(pa.array(action.ravel()), action.shape[1]),
+            "timestamp": pa.array((idx / self.fps).astype(np.float32)),
+            "frame_index": pa.array(idx),
+            "episode_index": pa.array(np.full(n, ep, dtype=np.int64)),
+            "index": pa.array(self.total_frames + idx),
+            "task_index": pa.array(np.full(n, task_index, dtype=np.int64)),
+        }, schema=self.schema)
+        self._data().write_table(table)
+        record.stats = {"observation.state": fstats.vector_stats(state), "action": fstats.vector_stats(action),
+                        "timestamp": fstats.vector_stats(table.column("timestamp").to_numpy()[:, None]),
+                        "frame_index": fstats.vector_stats(idx[:, None]),
+                        "episode_index": fstats.vector_stats(np.full((n, 1), ep)),
+                        "index": fstats.vector_stats((self.total_frames + idx)[:, None]),
+                        "task_index": fstats.vector_stats(np.full((n, 1), task_index))}
+        for v in self.views:
+            record.stats[v.key] = fstats.image_stats(sampled[v.key])
+        self.total_frames += n
+        self.episodes.append(record)
+        self._rotate()
+        return record
+
+    # --- metadata -----------------------------------------------------------------------------
+    def finish(self) -> None:
+        if self._data_writer is not None:
+            self._data_writer.close()
+        for w in self._video_writer.values():
+            if w is not None:
+                w.close()
+        self._write_tasks()
+        self._write_episodes()
+        total = {f: fstats.aggregate([e.stats[f] for e in self.episodes]) for f in self.episodes[0].stats}
+        atomic_write_bytes(self.root / "meta" / "stats.json", (json.dumps(fstats.to_json(total), indent=4) + "\n").encode())
+        atomic_write_bytes(self.root / "meta" / "info.json", (json.dumps(self.info(), indent=4) + "\n").encode())
+
+    def abort(self) -> None:
+        for w in self._video_writer.values():
+            if w is not None:
+                w.abort()
+        if self._data_writer is not None:
+            self._data_writer.close()
+
+    def _write_tasks(self) -> None:
+        # A pandas-indexed table (LeRobot reads it with pandas: the task string is the index).
+        pandas_meta = {"index_columns": ["__index_level_0__"], "column_indexes": [
+            {"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+            "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+                        {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
+            "attributes": {}, "creator": {"library": "tapvla-convert", "version": __version__}, "pandas_version": "2.2.0"}
+        ordered = sorted(self.tasks.items(), key=lambda kv: kv[1])
+        table = pa.table({"task_index": pa.array([i for _, i in ordered], pa.int64()),
+                          "__index_level_0__": pa.array([t for t, _ in ordered], pa.string())})
+        table = table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+        path = self.root / "meta" / "tasks.parquet"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(table, path)
+
+    def _write_episodes(self) -> None:
+        cols: dict[str, list[Any]] = {"episode_index": [], "tasks": [], "length": [], "data/chunk_index": [],
+                                      "data/file_index": [], "dataset_from_index": [], "dataset_to_index": []}
+        for v in self.views:
+            for part in ("chunk_index", "file_index", "from_timestamp", "to_timestamp"):
+                cols[f"videos/{v.key}/{part}"] = []
+        stat_keys = list(self.episodes[0].stats)
+        for f in stat_keys:
+            for s in self.episodes[0].stats[f]:
+                cols[f"stats/{f}/{s}"] = []
+        cols["meta/episodes/chunk_index"] = []
+        cols["meta/episodes/file_index"] = []
+        for e in self.episodes:
+            cols["episode_index"].append(e.index)
+            cols["tasks"].append([e.task])
+            cols["length"].append(e.length)
+            cols["data/chunk_index"].append(e.data[0])
+            cols["data/file_index"].append(e.data[1])
+            cols["dataset_from_index"].append(e.from_index)
+            cols["dataset_to_index"].append(e.from_index + e.length)
+            for v in self.views:
+                c, f, t0, t1 = e.videos[v.key]
+                for part, val in zip(("chunk_index", "file_index", "from_timestamp", "to_timestamp"), (c, f, t0, t1)):
+                    cols[f"videos/{v.key}/{part}"].append(val)
+            for f in stat_keys:
+                for s, val in e.stats[f].items():
+                    cols[f"stats/{f}/{s}"].append(np.asarray(val).tolist())
+            cols["meta/episodes/chunk_index"].append(0)
+            cols["meta/episodes/file_index"].append(0)
+        path = self.root / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(pa.table(cols), path)
+
+    def info(self) -> dict[str, Any]:
+        features: dict[str, Any] = {}
+        for v in self.views:
+            w, h = v.size
+            features[v.key] = {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"], "info": {
+                "video.height": h, "video.width": w, "video.codec": self.video.codec, "video.pix_fmt": self.video.pix_fmt,
+                "video.is_depth_map": False, "video.fps": self.fps, "video.channels": 3, "has_audio": False}}
+        features["observation.state"] = {"dtype": "float32", "shape": [len(self.state_names)], "names": self.state_names}
+        features["action"] = {"dtype": "float32", "shape": [len(self.action_names)], "names": self.action_names}
+        features["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
+        for k in ("frame_index", "episode_index", "index", "task_index"):
+            features[k] = {"dtype": "int64", "shape": [1], "names": None}
+        return {"codebase_version": CODEBASE_VERSION, "robot_type": self.robot_type, "total_episodes": len(self.episodes),
+                "total_frames": self.total_frames, "total_tasks": len(self.tasks), "chunks_size": self.limits.chunks_size,
+                "data_files_size_in_mb": self.limits.data_files_size_in_mb,
+                "video_files_size_in_mb": self.limits.video_files_size_in_mb, "fps": self.fps,
+                "splits": {"train": f"0:{len(self.episodes)}"}, "data_path": DATA_PATH, "video_path": VIDEO_PATH,
+                "features": features}

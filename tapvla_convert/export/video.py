@@ -1,0 +1,94 @@
+"""Streaming video encoding with PyAV: frames go to the encoder one at a time, never all in memory.
+
+LeRobot's defaults: AV1 with libsvtav1, yuv420p, GOP 2, CRF 30; H.264 (libx264) as an
+option. Timestamps are exact: frame ``i`` of a stream has ``pts = i`` in a ``1/fps`` time
+base, so its time is ``i / fps`` whatever the container does with floats.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+
+from ..errors import ExportError
+
+CODECS = {"av1": "libsvtav1", "h264": "libx264"}
+os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration per file otherwise
+
+
+@dataclass(frozen=True)
+class VideoSettings:
+    codec: str = "av1"
+    pix_fmt: str = "yuv420p"
+    gop: int = 2
+    crf: int = 30
+    preset: int | None = None  # svt-av1 speed preset (0 slowest .. 13 fastest); None: the encoder's default
+
+    def encoder(self) -> str:
+        if self.codec not in CODECS:
+            raise ExportError(f"unknown video codec {self.codec!r}; use {' or '.join(CODECS)}")
+        return CODECS[self.codec]
+
+    def options(self) -> dict[str, str]:
+        opts = {"g": str(self.gop), "crf": str(self.crf)}
+        if self.preset is not None:
+            opts["preset"] = str(self.preset)
+        return opts
+
+
+class VideoWriter:
+    """One video file: ``write`` RGB frames of a fixed size; ``close`` flushes the encoder."""
+
+    def __init__(self, path: Path, width: int, height: int, fps: int, settings: VideoSettings = VideoSettings()) -> None:
+        if width % 2 or height % 2:
+            raise ExportError(f"{path}: {width}x{height} frames cannot be encoded as {settings.pix_fmt}; "
+                              "the size must be even (use --resize)")
+        self.path = Path(path)
+        self.width, self.height, self.fps = width, height, fps
+        self.frames = 0
+        try:
+            self._container = av.open(str(self.path), "w", format="mp4")
+            self._stream = self._container.add_stream(settings.encoder(), rate=fps, options=settings.options())
+        except (av.FFmpegError, ValueError) as exc:
+            raise ExportError(f"{path}: cannot start the {settings.encoder()} encoder: {exc}") from None
+        self._stream.width, self._stream.height = width, height
+        self._stream.pix_fmt = settings.pix_fmt
+        self._stream.time_base = Fraction(1, fps)
+
+    def write(self, rgb: np.ndarray) -> None:
+        if rgb.shape != (self.height, self.width, 3):
+            raise ExportError(f"{self.path}: frame {self.frames} is {rgb.shape[1]}x{rgb.shape[0]}, the video is "
+                              f"{self.width}x{self.height}")
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        frame.pts = self.frames
+        frame.time_base = Fraction(1, self.fps)
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+        self.frames += 1
+
+    def close(self) -> None:
+        for packet in self._stream.encode():
+            self._container.mux(packet)
+        self._container.close()
+
+    def abort(self) -> None:
+        try:
+            self._container.close()
+        except av.FFmpegError:
+            pass
+        self.path.unlink(missing_ok=True)
+
+
+def probe_frames(path: Path) -> list[float]:
+    """Decoded frame times (seconds) of the first video stream: what a reader will see."""
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            return [float(f.pts * f.time_base) for f in container.decode(stream)]
+    except (av.FFmpegError, IndexError) as exc:
+        raise ExportError(f"{path}: cannot decode the video: {exc}") from None
