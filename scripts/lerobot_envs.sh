@@ -25,8 +25,9 @@
 #   releases calls torchvision.io.VideoReader, which torchvision 0.28 and later (the only
 #   ones that match torch 2.13/2.14 on this disk) no longer ship. So the pins are honoured
 #   and a CUDA build comes from the index; it runs on the CPU here.
-# * torch 2.7.1 + torchvision 0.22.1 satisfy BOTH releases' pins, so both envs share one
-#   set of wheels: the second env installs them from pip's cache with no new download.
+# * torch 2.7.1 + torchvision 0.22.1 satisfy BOTH releases' pins (one known-good pair for
+#   both envs). It is a CUDA 12.6 build from the index, about 3.5 GB of wheels per env
+#   (pip keeps no HTTP cache here, so each env downloads them): about 130 s and 6.5 GB per env.
 # * torchcodec is a hard dependency of both on Linux x86_64; pip would pick 0.10, built
 #   for torch 2.10. 0.5 is the release built for torch 2.7 (and allowed by both pins).
 #   It still needs Debian's FFmpeg shared libraries to decode; the tests do not install
@@ -73,11 +74,17 @@ resolve() {
 
 env_dir() { echo "$CACHE/lerobot-$1"; }
 
+# The interpreter, asked once (a pyenv shim costs half a second a call): its real path and
+# version. The envs are made from the real path, so they do not depend on the shim.
+PY_INFO=$("$PY" -c 'import sys; print(sys.executable); print("%d.%d.%d" % sys.version_info[:3]); print(int(sys.version_info >= (3, 10)))') ||
+  die "cannot run $PY"
+PY_EXE=$(sed -n 1p <<<"$PY_INFO")
+PY_VERSION=$(sed -n 2p <<<"$PY_INFO")
+[ "$(sed -n 3p <<<"$PY_INFO")" = 1 ] || die "$PY is Python $PY_VERSION; lerobot needs 3.10 or newer"
+
 # What the stamp of a complete env says: the recipe, the requirements and the interpreter.
 expected_stamp() {
-  local pyver
-  pyver=$("$PY" -c 'import sys; print("%d.%d.%d" % sys.version_info[:3])')
-  printf 'recipe=%s\nrequirements=%s\npython=%s\n' "$RECIPE" "$(requirements "$1")" "$pyver"
+  printf 'recipe=%s\nrequirements=%s\npython=%s\n' "$RECIPE" "$(requirements "$1")" "$PY_VERSION"
 }
 
 is_complete() {
@@ -94,7 +101,7 @@ build() {
   mkdir -p "$CACHE"
   # One builder per env at a time (two test runs starting together must not both build).
   exec 9>"$CACHE/.lerobot-$v.lock"
-  flock 9
+  if command -v flock >/dev/null; then flock 9; fi
   if [ "$force" = 0 ] && is_complete "$v"; then
     echo "lerobot $v: up to date ($dir)"
     exec 9>&-
@@ -106,10 +113,10 @@ build() {
   echo "lerobot $v: building $dir ($reqs)"
   t0=$(date +%s)
   rm -rf "$dir" # half-built or stale: start clean
-  "$PY" -m venv "$dir"
-  # One resolve for all pins together, so pip never swaps the torch it was given.
+  "$PY_EXE" -m venv "$dir"
+  # One resolve for all pins together, so pip never swaps the torch it was given. The
+  # filter drops this machine's harmless notes about absent local index folders.
   # shellcheck disable=SC2086 # the requirements are deliberately word-split
-  # (The filter drops this machine's harmless notes about absent local index folders.)
   "$dir/bin/python" -m pip install --no-input --progress-bar off -q $reqs \
     2> >(grep -v "^WARNING: Location '.*' is ignored" >&2)
   "$dir/bin/python" -c "$(import_check "$v")" ||
@@ -152,7 +159,6 @@ while [ $# -gt 0 ]; do
 done
 [ ${#targets[@]} -gt 0 ] || targets=("${VERSIONS[@]}")
 
-"$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10))' || die "$PY is older than Python 3.10"
 for v in "${targets[@]}"; do
   build "$v" "$force"
 done

@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import RecordingError, TapvlaError, WorkspaceError
+from .errors import ExportError, RecordingError, TapvlaError, WorkspaceError
 
 
 class _Group(click.Group):
@@ -249,6 +249,18 @@ def export(ws_root: Path, out: Path, fmt: str, variant: str, resize: str | None,
                              progress=lambda e: click.echo(f"  exported {e}"))
     click.echo(f"wrote {summary.root}: {summary.episodes} episode(s), {summary.frames} frame(s), {summary.tasks} task(s); "
                f"image features: {', '.join(summary.features)}")
+
+
+@main.command()
+@click.argument("dataset", type=click.Path(path_type=Path, file_okay=False, exists=True))
+def validate(dataset: Path) -> None:
+    """Check a LeRobot dataset without torch: schema, counts, timestamps, every video, stats."""
+    from .export.validate import validate as check
+
+    report = check(dataset)
+    click.echo(report.text())
+    if not report.ok:
+        sys.exit(ExportError.exit_code)
 
 
 def _ingest_summary(results: list, failures: dict) -> None:  # type: ignore[type-arg]

@@ -1,0 +1,248 @@
+"""Export to LeRobot v3.0: validation, determinism, safety, the variants, and the real LeRobot as the judge."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import av
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
+
+from tapvla_convert.annotate import read_segments  # noqa: E402
+from tapvla_convert.cli import main  # noqa: E402
+from tapvla_convert.export import export_dataset  # noqa: E402
+from tapvla_convert.export.lerobot_v3 import LeRobotV3Writer  # noqa: E402
+from tapvla_convert.export.validate import validate  # noqa: E402
+from tapvla_convert.synth import default_rig_path, synthesize  # noqa: E402
+from tapvla_convert.workspace import Workspace  # noqa: E402
+
+VARIANTS = ("tap", "vision", "tap+clean", "tactile-views", "tactile-features")
+REQUIRE_LEROBOT = os.environ.get("TAPVLA_REQUIRE_LEROBOT") == "1"
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("exp")
+    recs = synthesize(root / "rec", tasks=("medicine",), episodes=2, time_scale=0.4, seed=3)
+    ws = root / "ws"
+    runner = CliRunner()
+    for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
+                 ["stats", "-w", str(ws)], ["annotate", "-w", str(ws), "--no-preview"]):
+        res = runner.invoke(main, args)
+        assert res.exit_code == 0, res.output
+    return ws
+
+
+@pytest.fixture(scope="module")
+def datasets(workspace: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("ds")
+    made = {}
+    for variant in VARIANTS:
+        res = CliRunner().invoke(main, ["export", "-w", str(workspace), "-o", str(out / variant), "--variant", variant])
+        assert res.exit_code == 0, res.output
+        made[variant] = out / variant
+    return made
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_validates(datasets: dict[str, Path], variant: str) -> None:
+    report = validate(datasets[variant])
+    assert report.ok, report.text()
+    info = json.loads((datasets[variant] / "meta" / "info.json").read_text())
+    keys = sorted(k for k, f in info["features"].items() if f["dtype"] == "video")
+    expected = {
+        "tap": ["observation.images.left_shoulder", "observation.images.right_shoulder", "observation.images.wrist"],
+        "vision": ["observation.images.left_shoulder", "observation.images.right_shoulder", "observation.images.wrist"],
+        "tap+clean": sorted(["observation.images.left_shoulder", "observation.images.right_shoulder", "observation.images.wrist",
+                             "observation.images.left_shoulder_clean", "observation.images.right_shoulder_clean",
+                             "observation.images.wrist_clean"]),
+        "tactile-views": sorted(["observation.images.left_shoulder", "observation.images.right_shoulder",
+                                 "observation.images.wrist", "observation.images.tactile_left", "observation.images.tactile_right"]),
+        "tactile-features": sorted(["observation.images.left_shoulder", "observation.images.right_shoulder",
+                                    "observation.images.wrist", "observation.tactile.left", "observation.tactile.right"]),
+    }[variant]
+    assert keys == expected
+    if variant == "tactile-features":
+        assert info["features"]["observation.tactile.left"]["shape"] == [64, 64, 3]
+    assert info["features"]["observation.images.left_shoulder"]["info"]["video.codec"] == "av1"
+
+
+def test_numbers_equal_the_workspace(datasets: dict[str, Path], workspace: Path) -> None:
+    ws = Workspace.open(workspace)
+    data = pq.read_table(datasets["tap"] / "data" / "chunk-000" / "file-000.parquet").to_pydict()
+    tasks = pq.read_table(datasets["tap"] / "meta" / "tasks.parquet").to_pydict()
+    for ep, eid in enumerate(ws.episodes()):
+        f = ws.frames(eid).to_pydict()
+        rows = [i for i, e in enumerate(data["episode_index"]) if e == ep]
+        assert np.array_equal(np.asarray([data["observation.state"][i] for i in rows], np.float32),
+                              np.asarray(f["joint_positions"], np.float32))
+        assert np.array_equal(np.asarray([data["action"][i] for i in rows], np.float32), np.asarray(f["action"], np.float32))
+        task = tasks["__index_level_0__"][tasks["task_index"].index(data["task_index"][rows[0]])]
+        assert task == f["instruction"][0]
+
+
+def test_exporting_twice_gives_identical_tables_and_metadata(workspace: Path, datasets: dict[str, Path], tmp_path: Path) -> None:
+    again = tmp_path / "again"
+    export_dataset(workspace, again, variant="tap")
+    for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet",
+                "meta/info.json", "meta/stats.json"):
+        assert (again / rel).read_bytes() == (datasets["tap"] / rel).read_bytes(), rel
+
+
+def test_an_existing_dataset_is_not_overwritten_without_the_flag(workspace: Path, datasets: dict[str, Path]) -> None:
+    target = datasets["vision"]
+    before = (target / "meta" / "info.json").read_bytes()
+    res = CliRunner().invoke(main, ["export", "-w", str(workspace), "-o", str(target), "--variant", "vision"])
+    assert res.exit_code == 5 and "--overwrite" in res.output and "Traceback" not in res.output
+    assert (target / "meta" / "info.json").read_bytes() == before
+    res = CliRunner().invoke(main, ["export", "-w", str(workspace), "-o", str(target), "--variant", "vision", "--overwrite"])
+    assert res.exit_code == 0, res.output
+    assert validate(target).ok
+
+
+def test_a_failed_export_leaves_nothing_behind(workspace: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = {"n": 0}
+    original = LeRobotV3Writer.add_episode
+
+    def failing(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError(28, "No space left on device")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(LeRobotV3Writer, "add_episode", failing)
+    out = tmp_path / "broken"
+    with pytest.raises(OSError):
+        export_dataset(workspace, out)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # no temporary folder either
+    monkeypatch.setattr(LeRobotV3Writer, "add_episode", original)
+    export_dataset(workspace, out)
+    assert validate(out).ok
+
+
+def _decode(path: Path) -> list[np.ndarray]:
+    with av.open(str(path)) as c:
+        return [f.to_ndarray(format="rgb24") for f in c.decode(c.streams.video[0])]
+
+
+def test_vision_frames_carry_no_annotation_and_tap_frames_do(datasets: dict[str, Path], workspace: Path) -> None:
+    """Around the drawn vectors the tap frames depart from the recorded image and the vision frames do
+    not (beyond the codec's loss); far from them both are the recorded image."""
+    ws = Workspace.open(workspace)
+    rel = "videos/observation.images.left_shoulder/chunk-000/file-000.mp4"
+    tap, vision = _decode(datasets["tap"] / rel), _decode(datasets["vision"] / rel)
+    source = [img for eid in ws.episodes() for _, img in ws.iter_images(eid, "cameras", "left_shoulder")]
+    segs = [s for eid in ws.episodes() for _, s in sorted(read_segments(ws, eid, "left_shoulder").items())]
+    assert len(tap) == len(vision) == len(source) == len(segs)
+    marked = seen = 0
+    for a, b, src, s in zip(tap, vision, source, segs):
+        if not len(s.start):
+            continue
+        near = np.zeros(src.shape[:2], bool)
+        pts = np.concatenate([s.start, s.end])
+        x0, y0 = np.floor(pts.min(axis=0)).astype(int) - 2
+        x1, y1 = np.ceil(pts.max(axis=0)).astype(int) + 3
+        near[max(y0, 0):y1, max(x0, 0):x1] = True
+        far = np.ones_like(near)
+        far[max(y0 - 64, 0):y1 + 64, max(x0 - 64, 0):x1 + 64] = False
+        err = lambda x: np.abs(x.astype(float) - src.astype(float)).max(axis=-1)  # noqa: E731
+        assert err(b)[near].mean() < 12, "the vision frame shows something over the sensors"
+        assert abs(err(a)[far].mean() - err(b)[far].mean()) < 1.0, "the tap frame differs far from the vectors"
+        if (s.value > 0.2).any():  # bright enough to stand out (near-zero shear is dark purple on a dark housing)
+            seen += 1
+            marked += int(err(a)[near].max() > 80)
+    assert seen and marked >= 0.9 * seen
+
+
+# --------------------------------------------------------------------------- the real LeRobot
+
+_LOAD = r"""
+import json, sys, numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+root, out = sys.argv[1], sys.argv[2]
+ds = LeRobotDataset("local/tapvla", root=root, video_backend="pyav")
+rows = []
+keep = {}
+for i in range(len(ds)):
+    x = ds[i]
+    rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "t": float(x["timestamp"]),
+                 "task": x["task"], "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
+    if i % 9 == 0:
+        for k in ds.meta.video_keys:
+            keep[f"{i}|{k}"] = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+fps = ds.fps
+chunk = LeRobotDataset("local/tapvla", root=root, video_backend="pyav",
+                       delta_timestamps={"action": [j / fps for j in range(10)]})
+c = chunk[0]
+np.savez_compressed(out + ".npz", **keep)
+json.dump({"rows": rows, "n": len(ds), "episodes": ds.meta.total_episodes, "video_keys": ds.meta.video_keys,
+           "chunk_shape": list(c["action"].shape), "chunk_pad": c["action_is_pad"].tolist()}, open(out + ".json", "w"))
+"""
+
+
+def _lerobot_or_skip() -> None:
+    if lerobot_python("0.4") is None:
+        if REQUIRE_LEROBOT:
+            pytest.fail("TAPVLA_REQUIRE_LEROBOT=1 but no lerobot 0.4.x environment; run scripts/lerobot_envs.sh 0.4.4")
+        pytest.skip("no lerobot 0.4.x environment (scripts/lerobot_envs.sh 0.4.4 builds it)")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_real_lerobot_loads_every_frame(datasets: dict[str, Path], workspace: Path, variant: str, tmp_path: Path) -> None:
+    _lerobot_or_skip()
+    from tapvla_convert.export.frames import episode_images, views_for
+
+    script = tmp_path / "load.py"
+    script.write_text(_LOAD)
+    out = tmp_path / "loaded"
+    py = lerobot_python("0.4")
+    res = subprocess.run([str(py), str(script), str(datasets[variant]), str(out)], capture_output=True, text=True,
+                         timeout=900, env={**os.environ, **lerobot_env_vars()})
+    assert res.returncode == 0, res.stderr[-3000:]
+    got = json.loads(Path(str(out) + ".json").read_text())
+    ws = Workspace.open(workspace)
+    expected_rows = []
+    for ep, eid in enumerate(ws.episodes()):
+        f = ws.frames(eid).to_pydict()
+        for k in range(len(f["frame_index"])):
+            expected_rows.append((ep, k, k / 10, f["instruction"][k], np.float32(f["joint_positions"][k]), np.float32(f["action"][k])))
+    assert got["n"] == len(expected_rows) and got["episodes"] == len(ws.episodes())
+    for row, (ep, k, t, task, state, action) in zip(got["rows"], expected_rows):
+        assert (row["episode"], row["frame"], row["task"]) == (ep, k, task)
+        assert abs(row["t"] - t) < 1e-6
+        assert np.array_equal(np.float32(row["state"]), state) and np.array_equal(np.float32(row["action"]), action)
+    assert got["chunk_shape"] == [10, 8] and got["chunk_pad"] == [False] * 10
+    # Decoded images against what was encoded, within the codec's loss (AV1, CRF 30).
+    images = np.load(Path(str(out) + ".npz"))
+    info = json.loads((datasets[variant] / "meta" / "info.json").read_text())
+    manifest = {e["id"]: m for m in ws.manifests("ingest") for e in m["episodes"]}[ws.episodes()[0]]
+    sizes = {("cameras", n): (c["width"], c["height"]) for n, c in manifest["cameras"].items()}
+    sizes |= {("tactile", n): (c["width"], c["height"]) for n, c in manifest["tactile"].items()}
+    from tapvla_convert.config import load_rig
+    from tapvla_convert.stats import load_stats
+
+    views = views_for(load_rig(ws.rig_path()), variant, sizes)
+    assert sorted(v.key for v in views) == sorted(got["video_keys"]) == sorted(k for k, f in info["features"].items() if f["dtype"] == "video")
+    errors = []
+    index = 0
+    for eid in ws.episodes():
+        for frame in episode_images(ws, eid, views, load_stats(workspace / "stats.json").colormap):
+            for key, img in frame.items():
+                name = f"{index}|{key}"
+                if name in images:
+                    errors.append(np.abs(images[name].astype(float) - img.astype(float)).mean())
+            index += 1
+    print(f"{variant}: mean absolute error of decoded frames {np.mean(errors):.2f} (max {np.max(errors):.2f}) grey levels")
+    assert np.max(errors) < 8.0
