@@ -223,7 +223,8 @@ def _parse_size(value: str | None) -> tuple[int, int] | None:
 @click.option("--workspace", "-w", "ws_root", type=click.Path(path_type=Path, file_okay=False), required=True)
 @click.option("--output", "-o", "out", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="The dataset folder to write (LeRobot root).")
-@click.option("--format", "fmt", type=click.Choice(["lerobot-v3"]), default="lerobot-v3", show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["lerobot-v3", "lerobot-v2.1"]), default="lerobot-v3", show_default=True,
+              help="v3.0 for LeRobot 0.4 (lerobot-train); v2.1 for LeRobot 0.3 (openpi).")
 @click.option("--variant", type=click.Choice(["tap", "vision", "tap+clean", "tactile-views", "tactile-features"]),
               default="tap", show_default=True, help="Which of the paper's conditions the images carry.")
 @click.option("--resize", metavar="HxW", help="Resize every camera view, drawing the annotation at that size (e.g. 224x224).")

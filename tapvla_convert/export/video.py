@@ -27,7 +27,7 @@ class VideoSettings:
     pix_fmt: str = "yuv420p"
     gop: int = 2
     crf: int = 30
-    preset: int | None = None  # svt-av1 speed preset (0 slowest .. 13 fastest); None: the encoder's default
+    preset: int | None = 12  # svt-av1 speed preset (0 slowest .. 13 fastest): 12 as LeRobot 0.4 encodes
 
     def encoder(self) -> str:
         if self.codec not in CODECS:
@@ -36,7 +36,7 @@ class VideoSettings:
 
     def options(self) -> dict[str, str]:
         opts = {"g": str(self.gop), "crf": str(self.crf)}
-        if self.preset is not None:
+        if self.preset is not None and self.codec == "av1":
             opts["preset"] = str(self.preset)
         return opts
 
