@@ -174,6 +174,21 @@ def lift_all(sensors: list[TactileSensor], pooled: dict[str, np.ndarray], scale:
     return {s.name: lift_shear(s, pooled[s.name], scale) for s in sensors}
 
 
+def draw_at_size(image: np.ndarray, segs: FrameSegments | None, lut: np.ndarray, size: tuple[int, int] | None = None,
+                 arrows: bool = False) -> np.ndarray:
+    """The image resized to ``size`` (w, h) first, then the segments drawn there (ends scaled from the
+    source pixels, thickness for the output size), so thin lines survive a policy's input resize.
+    ``segs=None`` gives the clean (resized) image."""
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    sh, sw = image.shape[:2]
+    w, h = size or (sw, sh)
+    out = image if (w, h) == (sw, sh) else cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+    if segs is not None:
+        out = draw_segments(out, segs, lut, thickness=line_thickness(w, h), arrows=arrows, scale_xy=(w / sw, h / sh))
+    return np.ascontiguousarray(out)
+
+
 def view_segments(camera: MountedCamera, sensors: list[TactileSensor], T_world_cam: np.ndarray,
                   T_world_sensor: dict[str, np.ndarray], lifted: Lifted) -> list[FrameSegments]:
     """Segments of one camera for N frames, all sensors together (in sensor order)."""

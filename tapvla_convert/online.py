@@ -6,7 +6,7 @@ the annotated images the policy was trained on out.
 >>> views = ann.annotate({"left_shoulder": img0, "right_shoulder": img1, "wrist": img2}, q, width)
 
 It calls the very functions the offline path calls (``ShearEstimator.step`` as ingest
-does, ``view_segments`` as annotate does, ``draw_segments`` as export does), so for the
+does, ``view_segments`` as annotate does, ``draw_at_size`` as export does), so for the
 same inputs its images are byte-identical to the exported ones.
 """
 
@@ -17,7 +17,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .annotation import Scale, colormap_lut, draw_segments, lift_all, task_scale, view_segments
+from .annotation import Scale, colormap_lut, draw_at_size, lift_all, task_scale, view_segments
 from .config import RigConfig, load_rig
 from .errors import ConfigError
 from .geometry.calibration_io import Intrinsics
@@ -30,12 +30,14 @@ class TactileAnnotator:
     """Stateful per robot episode: holds each finger's base image; :meth:`reset` between episodes."""
 
     def __init__(self, rig: RigConfig, stats: Stats, task: str, camera_info: Mapping[str, Intrinsics] | None = None,
-                 arrows: bool = False, channel_order: str = "rgb") -> None:
+                 arrows: bool = False, channel_order: str = "rgb", output_size: tuple[int, int] | None = None) -> None:
+        """``output_size`` (w, h): resize the views and draw there, as ``tapvla export --resize HxW`` does."""
         self.rig = rig
         self.scale: Scale = task_scale(stats, task)
         self.lut = colormap_lut(stats.colormap)
         self.geometry: RigGeometry = rig_geometry(rig, camera_info)
         self.arrows = arrows
+        self.output_size = output_size
         self.estimators = {t.name: ShearEstimator.from_config(t, rig.gripper, channel_order) for t in rig.tactile}
         self.pooled = {t.name: np.zeros((t.grid_rows, t.grid_cols, 2), np.float32) for t in rig.tactile}
 
@@ -80,7 +82,7 @@ class TactileAnnotator:
                 poses = shared
             (segs,) = view_segments(self.geometry.cameras[name], sensors, poses[f"camera:{name}"],
                                     {s.name: poses[f"sensor:{s.name}"] for s in sensors}, lifted)
-            out[name] = draw_segments(img, segs, self.lut, arrows=self.arrows)
+            out[name] = draw_at_size(img, segs, self.lut, self.output_size, self.arrows)
         return out
 
     def _poses(self, q: np.ndarray, width: float | None) -> dict[str, np.ndarray]:

@@ -18,11 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterator
 
-import cv2
 import numpy as np
 
 from ..annotate import read_segments
-from ..annotation import colormap_lut, draw_segments, line_thickness
+from ..annotation import FrameSegments, colormap_lut, draw_at_size
 from ..config import RigConfig
 from ..errors import ExportError
 from ..workspace import Workspace
@@ -77,17 +76,9 @@ def views_for(cfg: RigConfig, variant: str, source_sizes: dict[tuple[str, str], 
     return views
 
 
-def render(view: View, image: np.ndarray, segments: object | None, lut: np.ndarray) -> np.ndarray:
+def render(view: View, image: np.ndarray, segments: FrameSegments | None, lut: np.ndarray) -> np.ndarray:
     """One output image: resized to the view's size, annotated there when asked."""
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-    w, h = view.size
-    sw, sh = image.shape[1], image.shape[0]
-    out = image if (w, h) == (sw, sh) else cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
-    if view.annotated and segments is not None:
-        # Thickness follows the output size; ends are scaled from source to output pixels.
-        out = draw_segments(out, segments, lut, thickness=line_thickness(w, h), scale_xy=(w / sw, h / sh))  # type: ignore[arg-type]
-    return np.ascontiguousarray(out)
+    return draw_at_size(image, segments if view.annotated else None, lut, view.size)
 
 
 def episode_images(ws: Workspace, episode_id: str, views: list[View], colormap: str) -> Iterator[dict[str, np.ndarray]]:
