@@ -235,7 +235,7 @@ def _parse_size(value: str | None) -> tuple[int, int] | None:
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset at --output.")
 def export(ws_root: Path, out: Path, fmt: str, variant: str, resize: str | None, camera_names: tuple[str, ...],
            codec: str, crf: int, overwrite: bool) -> None:
-    """Workspace -> LeRobot dataset (v3.0), the annotated views encoded once."""
+    """Workspace -> LeRobot dataset (v3.0 or v2.1), the annotated views encoded once."""
     from .export import export_dataset
     from .export.video import VideoSettings
 
@@ -246,7 +246,9 @@ def export(ws_root: Path, out: Path, fmt: str, variant: str, resize: str | None,
             raise click.BadParameter(f"expected CAMERA=KEY, got {item!r}", param_hint="--camera-name")
         names[cam] = key
     summary = export_dataset(ws_root, out, fmt=fmt, variant=variant, resize=_parse_size(resize), camera_names=names,
-                             video=VideoSettings(codec=codec, crf=crf), overwrite=overwrite,
+                             # SVT-AV1 preset as each LeRobot release encodes: 12 for v3.0 (0.4), the default for v2.1 (0.3)
+                             video=VideoSettings(codec=codec, crf=crf, preset=12 if fmt == "lerobot-v3" else None),
+                             overwrite=overwrite,
                              progress=lambda e: click.echo(f"  exported {e}"))
     click.echo(f"wrote {summary.root}: {summary.episodes} episode(s), {summary.frames} frame(s), {summary.tasks} task(s); "
                f"image features: {', '.join(summary.features)}")

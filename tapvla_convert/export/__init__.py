@@ -1,6 +1,9 @@
 """Export: a workspace -> a LeRobot dataset, written into a temporary folder and renamed at the end.
 
+Formats: ``lerobot-v3`` (v3.0, lerobot 0.4) and ``lerobot-v2.1`` (v2.1, lerobot 0.3 / openpi).
+
 >>> export_dataset(Path("work"), Path("datasets/medicine"), variant="tap")   # doctest: +SKIP
+>>> export_dataset(Path("work"), Path("datasets/medicine-v21"), fmt="lerobot-v2.1")   # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -17,9 +20,14 @@ from ..stats import load_stats
 from ..workspace import Workspace
 from .frames import VARIANTS, views_for
 from .lerobot_v3 import LeRobotV3Writer, Limits
+from .lerobot_v21 import DEFAULT_VIDEO as V21_VIDEO
+from .lerobot_v21 import LeRobotV21Writer
 from .video import VideoSettings
 
-FORMATS = ("lerobot-v3",)
+FORMATS = ("lerobot-v3", "lerobot-v2.1")
+# Each format's video settings when none are given: LeRobot 0.4 encodes with SVT-AV1 preset 12,
+# LeRobot 0.3 sets no preset.
+DEFAULT_VIDEO = {"lerobot-v3": VideoSettings(), "lerobot-v2.1": V21_VIDEO}
 
 
 @dataclass(frozen=True)
@@ -42,11 +50,16 @@ def _action_names(joints: tuple[str, ...], dim: int) -> list[str]:
 
 def export_dataset(ws_root: Path, out: Path, *, fmt: str = "lerobot-v3", variant: str = "tap",
                    resize: tuple[int, int] | None = None, camera_names: dict[str, str] | None = None,
-                   video: VideoSettings = VideoSettings(), overwrite: bool = False, limits: Limits = Limits(),
+                   video: VideoSettings | None = None, overwrite: bool = False, limits: Limits = Limits(),
                    progress: Callable[[str], None] | None = None) -> ExportSummary:
-    """Write the dataset at ``out``; an existing one is only replaced with ``overwrite``."""
+    """Write the dataset at ``out``; an existing one is only replaced with ``overwrite``.
+
+    ``video`` defaults to the format's (``DEFAULT_VIDEO``); for v2.1 only ``limits.chunks_size``
+    applies (episodes per chunk folder)."""
     if fmt not in FORMATS:
         raise ExportError(f"unknown format {fmt!r}; this version writes {', '.join(FORMATS)}")
+    if video is None:
+        video = DEFAULT_VIDEO[fmt]
     if variant not in VARIANTS:
         raise ExportError(f"unknown variant {variant!r}; use one of {', '.join(VARIANTS)}")
     out = Path(out)
@@ -68,7 +81,12 @@ def export_dataset(ws_root: Path, out: Path, *, fmt: str = "lerobot-v3", variant
     shutil.rmtree(tmp, ignore_errors=True)
     with ws.lock("export"):
         n_action = len(ws.frames(episodes[0], ["action"]).column(0)[0].as_py())
-        writer = LeRobotV3Writer(tmp, cfg, views, _action_names(cfg.robot.arm_joints, n_action), cfg.fps, video, limits)
+        action_names = _action_names(cfg.robot.arm_joints, n_action)
+        writer: LeRobotV3Writer | LeRobotV21Writer
+        if fmt == "lerobot-v2.1":
+            writer = LeRobotV21Writer(tmp, cfg, views, action_names, cfg.fps, video, limits.chunks_size)
+        else:
+            writer = LeRobotV3Writer(tmp, cfg, views, action_names, cfg.fps, video, limits)
         try:
             for eid in episodes:
                 m = manifests[eid]

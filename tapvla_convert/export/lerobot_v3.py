@@ -24,10 +24,9 @@ import pyarrow.parquet as pq
 
 from .. import __version__
 from ..config import RigConfig
-from ..errors import ExportError
-from ..workspace import Workspace, atomic_write_bytes
-from . import stats as fstats
-from .frames import View, episode_images
+from ..workspace import Workspace
+from .common import HF_LIST_V4, WriterBase, data_table, encode_episode_images, episode_columns, numeric_stats, write_json
+from .frames import View
 from .video import VideoSettings, VideoWriter
 
 CODEBASE_VERSION = "v3.0"
@@ -67,37 +66,14 @@ class EpisodeRecord:
     stats: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
-def _data_schema(n_state: int, n_action: int) -> pa.Schema:
-    fields = [("observation.state", pa.list_(pa.float32(), n_state)), ("action", pa.list_(pa.float32(), n_action)),
-              ("timestamp", pa.float32()), ("frame_index", pa.int64()), ("episode_index", pa.int64()),
-              ("index", pa.int64()), ("task_index", pa.int64())]
-    hf = {"observation.state": {"feature": {"dtype": "float32", "_type": "Value"}, "length": n_state, "_type": "List"},
-          "action": {"feature": {"dtype": "float32", "_type": "Value"}, "length": n_action, "_type": "List"},
-          "timestamp": {"dtype": "float32", "_type": "Value"}}
-    hf |= {k: {"dtype": "int64", "_type": "Value"} for k in ("frame_index", "episode_index", "index", "task_index")}
-    # The Hugging Face `datasets` library reads its feature types from this metadata.
-    meta = {b"huggingface": json.dumps({"info": {"features": hf}}).encode()}
-    return pa.schema(fields, metadata=meta)
-
-
-class LeRobotV3Writer:
+class LeRobotV3Writer(WriterBase):
     """Writes episodes one after another into ``root`` (a fresh folder)."""
 
     def __init__(self, root: Path, cfg: RigConfig, views: list[View], action_names: list[str], fps: int,
                  video: VideoSettings = VideoSettings(), limits: Limits = Limits(), robot_type: str = "franka_panda") -> None:
-        self.root = Path(root)
-        self.cfg = cfg
-        self.views = views
-        self.fps = fps
-        self.video = video
+        super().__init__(root, cfg, views, action_names, fps, video, robot_type, HF_LIST_V4)
         self.limits = limits
-        self.robot_type = robot_type
-        self.state_names = list(cfg.robot.arm_joints)
-        self.action_names = action_names
-        self.schema = _data_schema(len(self.state_names), len(action_names))
-        self.tasks: dict[str, int] = {}
         self.episodes: list[EpisodeRecord] = []
-        self.total_frames = 0
         self._data_slot = _Slot()
         self._data_writer: pq.ParquetWriter | None = None
         self._data_rows_in_file = 0
@@ -143,55 +119,19 @@ class LeRobotV3Writer:
 
     # --- episodes -----------------------------------------------------------------------------
     def add_episode(self, ws: Workspace, episode_id: str, colormap: str) -> EpisodeRecord:
-        frames = ws.frames(episode_id, ["frame_index", "joint_positions", "action", "instruction"])
-        n = frames.num_rows
-        if n == 0:
-            raise ExportError(f"episode {episode_id} has no frames")
-        state = np.asarray(frames.column("joint_positions").to_pylist(), dtype=np.float32)
-        action = np.asarray(frames.column("action").to_pylist(), dtype=np.float32)
-        if action.shape[1] != len(self.action_names):
-            raise ExportError(f"episode {episode_id} has {action.shape[1]}-dim actions, the dataset {len(self.action_names)}")
-        task = frames.column("instruction")[0].as_py()
-        task_index = self.tasks.setdefault(task, len(self.tasks))
+        data, task_index = self._read(ws, episode_id)
+        n = data.length
         ep = len(self.episodes)
-        record = EpisodeRecord(ep, task, n, (self._data_slot.chunk, self._data_slot.file), self.total_frames)
-        starts = {}
-        for v in self.views:
-            w = self._video(v)
-            starts[v.key] = w.frames
-        sample = set(fstats.sample_indices(n))
-        sampled: dict[str, list[np.ndarray]] = {v.key: [] for v in self.views}
-        k = -1
-        for k, images in enumerate(episode_images(ws, episode_id, self.views, colormap)):
-            for v in self.views:
-                self._video(v).write(images[v.key])
-                if k in sample:
-                    sampled[v.key].append(images[v.key])
-        if k + 1 != n:
-            raise ExportError(f"episode {episode_id}: {k + 1} images for {n} frames; re-ingest it")
+        record = EpisodeRecord(ep, data.task, n, (self._data_slot.chunk, self._data_slot.file), self.total_frames)
+        starts = {v.key: self._video(v).frames for v in self.views}
+        image_stats = encode_episode_images(ws, episode_id, self.views, colormap, n, self._video)
         for v in self.views:
             w = self._video(v)
             slot = self._video_slot[v.key]
             record.videos[v.key] = (slot.chunk, slot.file, starts[v.key] / self.fps, w.frames / self.fps)
-        idx = np.arange(n, dtype=np.int64)
-        table = pa.table({
-            "observation.state": pa.FixedSizeListArray.from_arrays(pa.array(state.ravel()), state.shape[1]),
-            "action": pa.FixedSizeListArray.from_arrays(pa.array(action.ravel()), action.shape[1]),
-            "timestamp": pa.array((idx / self.fps).astype(np.float32)),
-            "frame_index": pa.array(idx),
-            "episode_index": pa.array(np.full(n, ep, dtype=np.int64)),
-            "index": pa.array(self.total_frames + idx),
-            "task_index": pa.array(np.full(n, task_index, dtype=np.int64)),
-        }, schema=self.schema)
-        self._data().write_table(table)
-        record.stats = {"observation.state": fstats.vector_stats(state), "action": fstats.vector_stats(action),
-                        "timestamp": fstats.vector_stats(table.column("timestamp").to_numpy()[:, None]),
-                        "frame_index": fstats.vector_stats(idx[:, None]),
-                        "episode_index": fstats.vector_stats(np.full((n, 1), ep)),
-                        "index": fstats.vector_stats((self.total_frames + idx)[:, None]),
-                        "task_index": fstats.vector_stats(np.full((n, 1), task_index))}
-        for v in self.views:
-            record.stats[v.key] = fstats.image_stats(sampled[v.key])
+        cols = episode_columns(data, ep, self.total_frames, task_index, self.fps)
+        self._data().write_table(data_table(self.schema, cols))
+        record.stats = numeric_stats(cols) | image_stats
         self.total_frames += n
         self.episodes.append(record)
         self._rotate()
@@ -206,9 +146,8 @@ class LeRobotV3Writer:
                 w.close()
         self._write_tasks()
         self._write_episodes()
-        total = {f: fstats.aggregate([e.stats[f] for e in self.episodes]) for f in self.episodes[0].stats}
-        atomic_write_bytes(self.root / "meta" / "stats.json", (json.dumps(fstats.to_json(total), indent=4) + "\n").encode())
-        atomic_write_bytes(self.root / "meta" / "info.json", (json.dumps(self.info(), indent=4) + "\n").encode())
+        self.write_total_stats([e.stats for e in self.episodes])
+        write_json(self.root / "meta" / "info.json", self.info())
 
     def abort(self) -> None:
         for w in self._video_writer.values():
@@ -266,20 +205,9 @@ class LeRobotV3Writer:
         pq.write_table(pa.table(cols), path)
 
     def info(self) -> dict[str, Any]:
-        features: dict[str, Any] = {}
-        for v in self.views:
-            w, h = v.size
-            features[v.key] = {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"], "info": {
-                "video.height": h, "video.width": w, "video.codec": self.video.codec, "video.pix_fmt": self.video.pix_fmt,
-                "video.is_depth_map": False, "video.fps": self.fps, "video.channels": 3, "has_audio": False}}
-        features["observation.state"] = {"dtype": "float32", "shape": [len(self.state_names)], "names": self.state_names}
-        features["action"] = {"dtype": "float32", "shape": [len(self.action_names)], "names": self.action_names}
-        features["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
-        for k in ("frame_index", "episode_index", "index", "task_index"):
-            features[k] = {"dtype": "int64", "shape": [1], "names": None}
         return {"codebase_version": CODEBASE_VERSION, "robot_type": self.robot_type, "total_episodes": len(self.episodes),
                 "total_frames": self.total_frames, "total_tasks": len(self.tasks), "chunks_size": self.limits.chunks_size,
                 "data_files_size_in_mb": self.limits.data_files_size_in_mb,
                 "video_files_size_in_mb": self.limits.video_files_size_in_mb, "fps": self.fps,
                 "splits": {"train": f"0:{len(self.episodes)}"}, "data_path": DATA_PATH, "video_path": VIDEO_PATH,
-                "features": features}
+                "features": self.features()}

@@ -1,8 +1,9 @@
-"""``tapvla validate``: torch-free checks of a LeRobot dataset, with a readable report.
+"""``tapvla validate``: torch-free checks of a LeRobot dataset (v3.0 or v2.1), with a readable report.
 
 Schema (info.json, features), counts, indices and timestamps of every data file, tasks,
 every video decoding to the expected number of frames at the expected times, and stats
-present and finite. Each problem names the file (and episode) it is in.
+present and finite. Each problem names the file (and episode) it is in. ``validate`` picks
+the checks by the dataset's ``codebase_version``.
 """
 
 from __future__ import annotations
@@ -60,10 +61,12 @@ def validate(root: Path) -> Report:
         report.problems.append(f"{info_path}: missing keys {', '.join(missing)}")
         return report
     report.version = info["codebase_version"]
-    if report.version != "v3.0":
-        report.problems.append(f"{info_path}: codebase_version {report.version!r}; this validator reads v3.0")
-        return report
-    _validate_v3(root, info, report)
+    if report.version == "v3.0":
+        _validate_v3(root, info, report)
+    elif report.version == "v2.1":
+        _validate_v21(root, info, report)
+    else:
+        report.problems.append(f"{info_path}: codebase_version {report.version!r}; this validator reads v3.0 and v2.1")
     return report
 
 
@@ -179,6 +182,186 @@ def _frame_times(path: Path, feature: dict[str, Any], report: Report) -> list[fl
     except (av.FFmpegError, IndexError) as exc:
         report.problems.append(f"{path}: does not decode ({exc})")
         return []
+
+
+# --------------------------------------------------------------------------- v2.1 (lerobot 0.3)
+
+_V21_INFO_KEYS = ("chunks_size", "video_path")
+# Feature types the `datasets` 3 library (lerobot 0.3.3's) knows in a parquet's `huggingface` metadata.
+_HF3_TYPES = {"Value", "ClassLabel", "Translation", "TranslationVariableLanguages", "LargeList", "Sequence",
+              "Array2D", "Array3D", "Array4D", "Array5D", "Audio", "Image", "Video", "Pdf"}
+
+
+def _jsonl(path: Path, report: Report) -> list[dict[str, Any]] | None:
+    try:
+        return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        report.problems.append(f"{path.relative_to(report.root)}: cannot be read ({exc})")
+        return None
+
+
+def _hf_types(obj: Any) -> set[str]:
+    if isinstance(obj, dict):
+        found = {obj["_type"]} if isinstance(obj.get("_type"), str) else set()
+        return found.union(*(_hf_types(v) for v in obj.values()))
+    if isinstance(obj, list):
+        return set().union(*(_hf_types(v) for v in obj))
+    return set()
+
+
+def _validate_v21(root: Path, info: dict[str, Any], report: Report) -> None:
+    fps = info["fps"]
+    features = info["features"]
+    videos = [k for k, f in features.items() if f.get("dtype") == "video"]
+    missing = [k for k in _V21_INFO_KEYS if k not in info]
+    if missing:
+        report.problems.append(f"meta/info.json: missing keys {', '.join(missing)} (lerobot 0.3 needs them)")
+        return
+    slashed = [k for k in features if "/" in k]
+    if slashed:
+        report.problems.append(f"meta/info.json: feature names must not contain '/': {', '.join(slashed)}")
+    if videos and not info["video_path"]:
+        report.problems.append("meta/info.json: video features but no video_path")
+        return
+    chunks_size = info["chunks_size"]
+    n_eps = info["total_episodes"]
+    tasks = _jsonl(root / "meta" / "tasks.jsonl", report)
+    episodes = _jsonl(root / "meta" / "episodes.jsonl", report)
+    ep_stats = _jsonl(root / "meta" / "episodes_stats.jsonl", report)
+    if tasks is None or episodes is None or ep_stats is None:
+        return
+    task_of = {t.get("task_index"): t.get("task") for t in tasks}
+    if sorted(task_of) != list(range(len(tasks))) or len(task_of) != info["total_tasks"]:
+        report.problems.append(f"meta/tasks.jsonl: task indices {sorted(task_of)}, expected 0..{info['total_tasks'] - 1}")
+    episodes.sort(key=lambda e: e.get("episode_index", -1))
+    if [e.get("episode_index") for e in episodes] != list(range(n_eps)):
+        report.problems.append(f"meta/episodes.jsonl: episode indices are not 0..{n_eps - 1}")
+        return
+    if sum(e["length"] for e in episodes) != info["total_frames"]:
+        report.problems.append(f"meta/episodes.jsonl: lengths add up to {sum(e['length'] for e in episodes)}, "
+                               f"info.json says {info['total_frames']} frames")
+    for e in episodes:
+        unknown = [t for t in e.get("tasks", []) if t not in task_of.values()]
+        if unknown:
+            report.problems.append(f"meta/episodes.jsonl: episode {e['episode_index']} names tasks not in tasks.jsonl: {unknown}")
+    if "total_videos" in info and info["total_videos"] != n_eps * len(videos):
+        report.problems.append(f"meta/info.json: total_videos {info['total_videos']}, expected {n_eps * len(videos)}")
+    if "total_chunks" in info and info["total_chunks"] != -(-n_eps // chunks_size):
+        report.problems.append(f"meta/info.json: total_chunks {info['total_chunks']}, expected {-(-n_eps // chunks_size)}")
+    report.checked.append(f"info.json, {len(episodes)} episodes, {len(tasks)} tasks")
+    # Data: one parquet per episode; lerobot 0.3.3 loads every parquet under data/ as one table.
+    columns = [k for k, f in features.items() if f.get("dtype") != "video"]
+    expected_files = set()
+    start = frames = 0
+    for e in episodes:
+        ep, length = e["episode_index"], e["length"]
+        chunk = ep // chunks_size
+        rel = info["data_path"].format(episode_chunk=chunk, episode_index=ep)
+        expected_files.add(rel)
+        where = f"episode {ep} ({rel})"
+        path = root / rel
+        try:
+            pf = pq.ParquetFile(path)
+            t = pf.read().to_pydict()
+        except (OSError, ValueError) as exc:  # missing, or not a parquet file
+            report.problems.append(f"{where}: cannot be read ({exc})")
+            start += length
+            continue
+        hf = (pf.schema_arrow.metadata or {}).get(b"huggingface")
+        if hf is not None:
+            unknown_types = _hf_types(json.loads(hf)) - _HF3_TYPES
+            if unknown_types:
+                report.problems.append(f"{where}: huggingface metadata uses feature types {sorted(unknown_types)} "
+                                       "that `datasets` 3 (lerobot 0.3) cannot read")
+        if list(t) != columns:
+            report.problems.append(f"{where}: columns {list(t)}, the features say {columns}")
+        n = len(t.get("index", []))
+        if n != length:
+            report.problems.append(f"{where}: {n} rows, episodes.jsonl says {length}")
+            start += length
+            continue
+        fi = np.asarray(t["frame_index"])
+        ts = np.asarray(t["timestamp"], dtype=np.float64)
+        if not np.array_equal(fi, np.arange(n)):
+            report.problems.append(f"{where}: frame_index is not 0..{n - 1}")
+        if set(t["episode_index"]) != {ep}:
+            report.problems.append(f"{where}: episode_index is not {ep} on every row")
+        if not np.array_equal(np.asarray(t["index"]), np.arange(start, start + n)):
+            report.problems.append(f"{where}: index does not run {start}..{start + n - 1} (the episodes' rows in order)")
+        if n and np.abs(ts - fi / fps).max() > 1e-4:
+            report.problems.append(f"{where}: timestamps are not frame_index / fps (max error {np.abs(ts - fi / fps).max():.2e} s)")
+        elif n > 1 and np.abs(np.diff(np.asarray(t["timestamp"], dtype=np.float32)) - 1.0 / fps).max() > 1e-4:
+            report.problems.append(f"{where}: timestamp steps depart from 1/fps by more than 1e-4 s (lerobot 0.3's sync check)")
+        bad_tasks = set(t["task_index"]) - set(task_of)
+        if bad_tasks:
+            report.problems.append(f"{where}: task_index {sorted(bad_tasks)} not in meta/tasks.jsonl")
+        for name, f in features.items():
+            if f.get("dtype") in ("float32", "float64") and name in t and not _finite(t[name]):
+                report.problems.append(f"{where}: {name} has NaN or infinite values")
+        start += length
+        frames += n
+    stray = sorted(str(p.relative_to(root)) for p in (root / "data").rglob("*.parquet")) if (root / "data").is_dir() else []
+    stray = [p for p in stray if p not in expected_files]
+    if stray:
+        report.problems.append(f"data/: parquet files no episode names (lerobot 0.3 would load them too): {', '.join(stray[:5])}")
+    report.checked.append(f"data: {frames} frames in {len(episodes)} episode files, indices and timestamps (frame_index / fps)")
+    # Videos: one file per episode and view, frame k at k / fps.
+    for key in videos:
+        n_checked = 0
+        for e in episodes:
+            ep, length = e["episode_index"], e["length"]
+            rel = info["video_path"].format(episode_chunk=ep // chunks_size, video_key=key, episode_index=ep)
+            path = root / rel
+            if not path.is_file():
+                report.problems.append(f"{key}: video {rel} is missing")
+                continue
+            times = np.asarray(_frame_times(path, features[key], report))
+            expected = np.arange(length) / fps
+            if times.size != length or np.abs(times - expected).max(initial=0) > 1e-4:
+                report.problems.append(f"{key}, episode {ep}: {times.size} frames decode, expected {length} at k/{fps} s")
+            n_checked += 1
+        report.checked.append(f"{key}: {n_checked} episode videos decode to their frames")
+    # Per-episode stats (required by lerobot 0.3: the dataset's stats are their aggregate).
+    by_ep = {s.get("episode_index"): s.get("stats") for s in ep_stats}
+    if sorted(i for i in by_ep if isinstance(i, int)) != list(range(n_eps)):
+        report.problems.append(f"meta/episodes_stats.jsonl: episode indices {sorted(by_ep, key=str)}, expected 0..{n_eps - 1}")
+    for ep, st in sorted((i, s) for i, s in by_ep.items() if isinstance(i, int)):
+        if not isinstance(st, dict):
+            report.problems.append(f"meta/episodes_stats.jsonl: episode {ep} has no stats")
+            continue
+        for name, f in features.items():
+            if f.get("dtype") == "string":
+                continue
+            s = st.get(name)
+            where = f"meta/episodes_stats.jsonl: episode {ep}, {name}"
+            if s is None:
+                report.problems.append(f"{where}: no stats")
+                continue
+            absent = [k for k in STAT_KEYS if k not in s]
+            if absent:
+                report.problems.append(f"{where}: lacks {', '.join(absent)}")
+                continue
+            arrays = {k: np.asarray(v) for k, v in s.items()}
+            if not all(_finite(a) for a in arrays.values()):
+                report.problems.append(f"{where}: non-finite stats")
+            elif any(a.ndim == 0 for a in arrays.values()) or arrays["count"].shape != (1,):
+                report.problems.append(f"{where}: every stat needs at least one dimension, count the shape (1,)")
+            elif (f.get("dtype") == "video" or "image" in name) and any(
+                    a.shape != (3, 1, 1) for k, a in arrays.items() if k != "count"):
+                report.problems.append(f"{where}: image stats must be per channel, shape (3, 1, 1)")
+    report.checked.append(f"episodes_stats: {len(by_ep)} episodes with min, max, mean, std, count, finite")
+    stats_path = root / "meta" / "stats.json"
+    if stats_path.exists():  # lerobot 0.3 neither writes nor reads it for v2.1; other tools do
+        try:
+            stats = json.loads(stats_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            report.problems.append(f"meta/stats.json: cannot be read ({exc})")
+            return
+        bad = [n for n, s in stats.items() if not isinstance(s, dict) or not all(_finite(v) for v in s.values())]
+        if bad:
+            report.problems.append(f"meta/stats.json: non-finite stats for {', '.join(bad)}")
+        else:
+            report.checked.append(f"stats.json: {len(stats)} features, finite")
 
 
 def validate_or_raise(root: Path) -> Report:

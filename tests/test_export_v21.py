@@ -1,0 +1,314 @@
+"""Export to LeRobot v2.1 (openpi's format): layout, validation, determinism, safety, and the real
+LeRobot 0.3.3 loading every frame as the judge."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
+
+from tapvla_convert.cli import main  # noqa: E402
+from tapvla_convert.config import load_rig  # noqa: E402
+from tapvla_convert.errors import ExportError  # noqa: E402
+from tapvla_convert.export import export_dataset  # noqa: E402
+from tapvla_convert.export.frames import episode_images, views_for  # noqa: E402
+from tapvla_convert.export.lerobot_v21 import LeRobotV21Writer  # noqa: E402
+from tapvla_convert.export.validate import validate  # noqa: E402
+from tapvla_convert.stats import load_stats  # noqa: E402
+from tapvla_convert.synth import default_rig_path, synthesize  # noqa: E402
+from tapvla_convert.workspace import Workspace  # noqa: E402
+
+FMT = "lerobot-v2.1"
+VARIANTS = ("tap", "vision", "tactile-features")
+CAMERAS = ["observation.images.left_shoulder", "observation.images.right_shoulder", "observation.images.wrist"]
+REQUIRE_LEROBOT = os.environ.get("TAPVLA_REQUIRE_LEROBOT") == "1"
+META = ("meta/info.json", "meta/tasks.jsonl", "meta/episodes.jsonl", "meta/episodes_stats.jsonl", "meta/stats.json")
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("exp21")
+    recs = synthesize(root / "rec", tasks=("medicine",), episodes=2, time_scale=0.4, seed=3)
+    ws = root / "ws"
+    runner = CliRunner()
+    for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
+                 ["stats", "-w", str(ws)], ["annotate", "-w", str(ws), "--no-preview"]):
+        res = runner.invoke(main, args)
+        assert res.exit_code == 0, res.output
+    return ws
+
+
+@pytest.fixture(scope="module")
+def datasets(workspace: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """``tap`` through the API with the format's own video settings (no SVT-AV1 preset, as LeRobot
+    0.3.3 encodes); the others through ``tapvla export --format lerobot-v2.1``."""
+    out = tmp_path_factory.mktemp("ds21")
+    export_dataset(workspace, out / "tap", fmt=FMT, variant="tap")
+    made = {"tap": out / "tap"}
+    for variant in VARIANTS[1:]:
+        res = CliRunner().invoke(main, ["export", "-w", str(workspace), "-o", str(out / variant), "--format", FMT,
+                                        "--variant", variant])
+        assert res.exit_code == 0, res.output
+        made[variant] = out / variant
+    return made
+
+
+@pytest.fixture(scope="module")
+def small(workspace: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A quick export (views resized to 48x64): determinism and the validator's fault tests."""
+    out = tmp_path_factory.mktemp("small21") / "ds"
+    export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64))
+    return out
+
+
+def _jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_validates_with_the_v21_layout(datasets: dict[str, Path], variant: str) -> None:
+    root = datasets[variant]
+    report = validate(root)
+    assert report.ok, report.text()
+    assert report.version == "v2.1"
+    info = json.loads((root / "meta" / "info.json").read_text())
+    keys = [k for k, f in info["features"].items() if f["dtype"] == "video"]
+    expected = CAMERAS + (["observation.tactile.left", "observation.tactile.right"] if variant == "tactile-features" else [])
+    assert sorted(keys) == sorted(expected)
+    assert list(info) == ["codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "total_videos",
+                          "total_chunks", "chunks_size", "fps", "splits", "data_path", "video_path", "features"]
+    assert (info["total_episodes"], info["total_videos"], info["total_chunks"], info["chunks_size"]) == (2, 2 * len(keys), 1, 1000)
+    assert info["splits"] == {"train": "0:2"}
+    assert list(info["features"])[-5:] == ["timestamp", "frame_index", "episode_index", "index", "task_index"]
+    assert info["features"]["observation.images.wrist"]["info"]["video.codec"] == "av1"
+    files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+    assert files == sorted([*META, "data/chunk-000/episode_000000.parquet", "data/chunk-000/episode_000001.parquet",
+                            *(f"videos/chunk-000/{k}/episode_00000{e}.mp4" for k in keys for e in (0, 1))])
+
+
+def test_numbers_equal_the_workspace(datasets: dict[str, Path], workspace: Path) -> None:
+    ws = Workspace.open(workspace)
+    root = datasets["tap"]
+    tasks = {t["task_index"]: t["task"] for t in _jsonl(root / "meta" / "tasks.jsonl")}
+    episodes = _jsonl(root / "meta" / "episodes.jsonl")
+    stats = _jsonl(root / "meta" / "episodes_stats.jsonl")
+    first = 0
+    for ep, eid in enumerate(ws.episodes()):
+        f = ws.frames(eid).to_pydict()
+        n = len(f["frame_index"])
+        path = root / f"data/chunk-000/episode_{ep:06d}.parquet"
+        hf = json.loads(pq.read_schema(path).metadata[b"huggingface"])["info"]["features"]
+        assert hf["observation.state"]["_type"] == "Sequence"  # `datasets` 3 (lerobot 0.3) rejects "List"
+        data = pq.read_table(path).to_pydict()
+        assert np.array_equal(np.asarray(data["observation.state"], np.float32), np.asarray(f["joint_positions"], np.float32))
+        assert np.array_equal(np.asarray(data["action"], np.float32), np.asarray(f["action"], np.float32))
+        assert data["frame_index"] == list(range(n)) and data["episode_index"] == [ep] * n
+        assert data["index"] == list(range(first, first + n))
+        assert np.array_equal(np.asarray(data["timestamp"], np.float32), (np.arange(n) / 10).astype(np.float32))
+        assert {tasks[i] for i in data["task_index"]} == {f["instruction"][0]}
+        assert episodes[ep] == {"episode_index": ep, "tasks": [f["instruction"][0]], "length": n}
+        s = stats[ep]
+        assert s["episode_index"] == ep and s["stats"]["action"]["count"] == [n]
+        assert np.allclose(s["stats"]["observation.state"]["mean"], np.asarray(f["joint_positions"], np.float64).mean(axis=0))
+        assert np.asarray(s["stats"]["observation.images.wrist"]["mean"]).shape == (3, 1, 1)
+        first += n
+
+
+def test_exporting_twice_gives_identical_parquet_and_metadata(workspace: Path, small: Path, tmp_path: Path) -> None:
+    again = tmp_path / "again"
+    export_dataset(workspace, again, fmt=FMT, variant="vision", resize=(48, 64))
+    for rel in ("data/chunk-000/episode_000000.parquet", "data/chunk-000/episode_000001.parquet", *META):
+        assert (again / rel).read_bytes() == (small / rel).read_bytes(), rel
+
+
+def test_chunks_hold_chunks_size_episodes(workspace: Path, tmp_path: Path) -> None:
+    from tapvla_convert.export.lerobot_v3 import Limits
+
+    out = tmp_path / "chunked"
+    export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64), limits=Limits(chunks_size=1))
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert (info["chunks_size"], info["total_chunks"]) == (1, 2)
+    assert (out / "data/chunk-001/episode_000001.parquet").is_file()
+    assert (out / "videos/chunk-001/observation.images.wrist/episode_000001.mp4").is_file()
+    assert validate(out).ok, validate(out).text()
+
+
+def test_overwrite_and_failure_leave_no_partial_dataset(workspace: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / "ds"
+    export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64))
+    before = (out / "meta" / "info.json").read_bytes()
+    with pytest.raises(ExportError, match="--overwrite"):
+        export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64))
+    calls = {"n": 0}
+    original = LeRobotV21Writer.add_episode
+
+    def failing(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError(28, "No space left on device")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(LeRobotV21Writer, "add_episode", failing)
+    with pytest.raises(OSError):
+        export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64), overwrite=True)
+    assert (out / "meta" / "info.json").read_bytes() == before  # the old dataset is untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # and no temporary folder is left
+    monkeypatch.setattr(LeRobotV21Writer, "add_episode", original)
+    export_dataset(workspace, out, fmt=FMT, variant="tap", resize=(48, 64), overwrite=True)
+    assert validate(out).ok
+
+
+def _mutate_parquet(path: Path, fn) -> None:  # type: ignore[no-untyped-def]
+    table = pq.read_table(path)
+    pq.write_table(fn(table), path)
+
+
+@pytest.mark.parametrize("fault", ["timestamp", "missing video", "List metadata", "episode stats", "length", "stray parquet"])
+def test_the_validator_names_v21_faults(small: Path, tmp_path: Path, fault: str) -> None:
+    import pyarrow as pa
+
+    root = tmp_path / "ds"
+    shutil.copytree(small, root)
+    data0 = root / "data/chunk-000/episode_000000.parquet"
+    if fault == "timestamp":
+        def shift(t: pa.Table) -> pa.Table:
+            ts = t.column("timestamp").to_numpy().copy()
+            ts[5] += 0.01
+            return t.set_column(t.schema.get_field_index("timestamp"), "timestamp", pa.array(ts))
+        _mutate_parquet(data0, shift)
+        expect = "timestamps"
+    elif fault == "missing video":
+        (root / "videos/chunk-000/observation.images.wrist/episode_000001.mp4").unlink()
+        expect = "missing"
+    elif fault == "List metadata":
+        meta = pq.read_schema(data0).metadata
+        _mutate_parquet(data0, lambda t: t.replace_schema_metadata(
+            {b"huggingface": meta[b"huggingface"].replace(b'"Sequence"', b'"List"')}))
+        expect = "datasets` 3"
+    elif fault == "episode stats":
+        lines = (root / "meta/episodes_stats.jsonl").read_text().splitlines()
+        (root / "meta/episodes_stats.jsonl").write_text(lines[0] + "\n")
+        expect = "episodes_stats"
+    elif fault == "length":
+        eps = _jsonl(root / "meta/episodes.jsonl")
+        eps[0]["length"] -= 1
+        (root / "meta/episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in eps))
+        expect = "episodes.jsonl says"
+    else:
+        shutil.copy(data0, root / "data/chunk-000/extra.parquet")
+        expect = "no episode names"
+    report = validate(root)
+    assert not report.ok
+    assert any(expect in p for p in report.problems), report.text()
+
+
+# --------------------------------------------------------------------------- the real LeRobot 0.3.3
+
+_LOAD = r"""
+import json, sys, numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+root, out = sys.argv[1], sys.argv[2]
+ds = LeRobotDataset("local/x", root=root, video_backend="pyav")
+rows, keep = [], {}
+for i in range(len(ds)):
+    x = ds[i]
+    rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "index": int(x["index"]),
+                 "task_index": int(x["task_index"]), "t": float(x["timestamp"]), "task": x["task"],
+                 "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
+    if i % 5 == 0:
+        for k in ds.meta.video_keys:
+            keep[f"{i}|{k}"] = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+fps = ds.fps
+# An action chunk of 10 as openpi's pi0.5 training asks: delta_timestamps = {"action": [k / fps for k in range(10)]}.
+chunked = LeRobotDataset("local/x", root=root, video_backend="pyav",
+                         delta_timestamps={"action": [k / fps for k in range(10)]})
+last0 = int(ds.meta.episodes[0]["length"]) - 1
+chunks = {str(i): {"action": chunked[i]["action"].tolist(), "pad": chunked[i]["action_is_pad"].tolist()}
+          for i in (0, last0 - 3, last0 + 1)}
+np.savez_compressed(out + ".npz", **keep)
+json.dump({"rows": rows, "n": len(ds), "episodes": ds.meta.total_episodes, "video_keys": ds.meta.video_keys,
+           "last0": last0, "chunks": chunks,
+           "stats": {k: {s: np.asarray(v).tolist() for s, v in ds.meta.stats[k].items()} for k in ds.meta.stats}},
+          open(out + ".json", "w"))
+"""
+
+
+def _lerobot_or_skip() -> Path:
+    py = lerobot_python("0.3")
+    if py is None:
+        if REQUIRE_LEROBOT:
+            pytest.fail("TAPVLA_REQUIRE_LEROBOT=1 but no lerobot 0.3.x environment; run scripts/lerobot_envs.sh 0.3.3")
+        pytest.skip("no lerobot 0.3.x environment (scripts/lerobot_envs.sh 0.3.3 builds it)")
+    return py
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_real_lerobot_03_loads_every_frame(datasets: dict[str, Path], workspace: Path, variant: str, tmp_path: Path) -> None:
+    py = _lerobot_or_skip()
+    script = tmp_path / "load.py"
+    script.write_text(_LOAD)
+    out = tmp_path / "loaded"
+    # `datasets` caches what it loads: keep that cache in the test's folder.
+    env = lerobot_env_vars({"HF_DATASETS_CACHE": str(tmp_path / "hf-datasets")})
+    res = subprocess.run([str(py), str(script), str(datasets[variant]), str(out)], capture_output=True, text=True,
+                         timeout=900, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    got = json.loads(Path(str(out) + ".json").read_text())
+    ws = Workspace.open(workspace)
+    expected = []
+    for ep, eid in enumerate(ws.episodes()):
+        f = ws.frames(eid).to_pydict()
+        for k in range(len(f["frame_index"])):
+            expected.append((ep, k, k / 10, f["instruction"][k], np.float32(f["joint_positions"][k]), np.float32(f["action"][k])))
+    assert got["n"] == len(expected) and got["episodes"] == len(ws.episodes())
+    for i, (row, (ep, k, t, task, state, action)) in enumerate(zip(got["rows"], expected)):
+        assert (row["episode"], row["frame"], row["index"], row["task_index"], row["task"]) == (ep, k, i, 0, task)
+        assert abs(row["t"] - t) < 1e-6
+        assert np.array_equal(np.float32(row["state"]), state) and np.array_equal(np.float32(row["action"]), action)
+    # Action chunks: inside an episode, running over its end (padded with its last action), and at the next one's start.
+    actions = np.asarray([a for *_, a in expected], np.float32)
+    last0 = got["last0"]
+    for start, chunk in got["chunks"].items():
+        i = int(start)
+        end = last0 if i <= last0 else len(expected) - 1
+        want = actions[[min(i + j, end) for j in range(10)]]
+        assert np.array_equal(np.float32(chunk["action"]), want)
+        assert chunk["pad"] == [i + j > end for j in range(10)]
+    assert got["chunks"][str(last0 - 3)]["pad"] == [False] * 4 + [True] * 6
+    # LeRobot's aggregate of episodes_stats.jsonl equals our stats.json (same algorithm).
+    ours = json.loads((datasets[variant] / "meta" / "stats.json").read_text())
+    for key in ("observation.state", "action", CAMERAS[0]):
+        for s in ("min", "max", "mean", "std", "count"):
+            assert np.allclose(got["stats"][key][s], ours[key][s], rtol=1e-9, atol=1e-12), (key, s)
+    # Decoded images against what was encoded, within the codec's loss (AV1, CRF 30).
+    images = np.load(Path(str(out) + ".npz"))
+    manifest = {e["id"]: m for m in ws.manifests("ingest") for e in m["episodes"]}[ws.episodes()[0]]
+    sizes = {("cameras", n): (c["width"], c["height"]) for n, c in manifest["cameras"].items()}
+    sizes |= {("tactile", n): (c["width"], c["height"]) for n, c in manifest["tactile"].items()}
+    views = views_for(load_rig(ws.rig_path()), variant, sizes)
+    assert sorted(v.key for v in views) == sorted(got["video_keys"])
+    errors = []
+    index = 0
+    for eid in ws.episodes():
+        for frame in episode_images(ws, eid, views, load_stats(workspace / "stats.json").colormap):
+            for key, img in frame.items():
+                name = f"{index}|{key}"
+                if name in images:
+                    errors.append(np.abs(images[name].astype(float) - img.astype(float)).mean())
+            index += 1
+    assert len(errors) == len(images.files) > 0
+    print(f"{variant}: mean absolute error of decoded frames {np.mean(errors):.2f} (max {np.max(errors):.2f}) grey levels")
+    assert np.max(errors) < 8.0
