@@ -220,7 +220,8 @@ def _parse_size(value: str | None) -> tuple[int, int] | None:
 
 
 @main.command()
-@click.option("--workspace", "-w", "ws_root", type=click.Path(path_type=Path, file_okay=False), required=True)
+@click.option("--workspace", "-w", "ws_roots", type=click.Path(path_type=Path, file_okay=False), required=True,
+              multiple=True, help="Workspace to export; repeat to merge several (or shards of one) into one dataset.")
 @click.option("--output", "-o", "out", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="The dataset folder to write (LeRobot root).")
 @click.option("--format", "fmt", type=click.Choice(["lerobot-v3", "lerobot-v2.1"]), default="lerobot-v3", show_default=True,
@@ -233,7 +234,7 @@ def _parse_size(value: str | None) -> tuple[int, int] | None:
 @click.option("--codec", type=click.Choice(["av1", "h264"]), default="av1", show_default=True)
 @click.option("--crf", type=int, default=30, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset at --output.")
-def export(ws_root: Path, out: Path, fmt: str, variant: str, resize: str | None, camera_names: tuple[str, ...],
+def export(ws_roots: tuple[Path, ...], out: Path, fmt: str, variant: str, resize: str | None, camera_names: tuple[str, ...],
            codec: str, crf: int, overwrite: bool) -> None:
     """Workspace -> LeRobot dataset (v3.0 or v2.1), the annotated views encoded once."""
     from .export import export_dataset
@@ -245,7 +246,7 @@ def export(ws_root: Path, out: Path, fmt: str, variant: str, resize: str | None,
         if not sep or not cam or not key:
             raise click.BadParameter(f"expected CAMERA=KEY, got {item!r}", param_hint="--camera-name")
         names[cam] = key
-    summary = export_dataset(ws_root, out, fmt=fmt, variant=variant, resize=_parse_size(resize), camera_names=names,
+    summary = export_dataset(list(ws_roots), out, fmt=fmt, variant=variant, resize=_parse_size(resize), camera_names=names,
                              # SVT-AV1 preset as each LeRobot release encodes: 12 for v3.0 (0.4), the default for v2.1 (0.3)
                              video=VideoSettings(codec=codec, crf=crf, preset=12 if fmt == "lerobot-v3" else None),
                              overwrite=overwrite,

@@ -246,3 +246,19 @@ def test_the_real_lerobot_loads_every_frame(datasets: dict[str, Path], workspace
             index += 1
     print(f"{variant}: mean absolute error of decoded frames {np.mean(errors):.2f} (max {np.max(errors):.2f}) grey levels")
     assert np.max(errors) < 8.0
+
+
+def test_two_workspaces_merge_into_one_dataset(workspace: Path, tmp_path: Path) -> None:
+    out = tmp_path / "merged"
+    res = CliRunner().invoke(main, ["export", "-w", str(workspace), "-w", str(workspace), "-o", str(out), "--codec", "h264"])
+    assert res.exit_code == 0, res.output
+    report = validate(out)
+    assert report.ok, report.text()
+    ws = Workspace.open(workspace)
+    n = len(ws.episodes())
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 2 * n and info["total_tasks"] == 1  # one task, renumbered once
+    eps = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pydict()
+    assert eps["episode_index"] == list(range(2 * n))
+    assert eps["length"][:n] == eps["length"][n:]
+    assert eps["dataset_from_index"][n] == sum(eps["length"][:n])

@@ -12,7 +12,8 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from contextlib import ExitStack
+from typing import Callable, Sequence
 
 from ..config import load_rig
 from ..errors import ExportError
@@ -48,12 +49,20 @@ def _action_names(joints: tuple[str, ...], dim: int) -> list[str]:
     return names
 
 
-def export_dataset(ws_root: Path, out: Path, *, fmt: str = "lerobot-v3", variant: str = "tap",
+def _scales(ws: Workspace) -> dict[str, tuple[float, float]]:
+    stats = load_stats(ws.root / "stats.json")
+    return {t: (ts.alpha_m_per_px, ts.clip_px) for t, ts in stats.tasks.items()}
+
+
+def export_dataset(ws_root: Path | Sequence[Path], out: Path, *, fmt: str = "lerobot-v3", variant: str = "tap",
                    resize: tuple[int, int] | None = None, camera_names: dict[str, str] | None = None,
                    video: VideoSettings | None = None, overwrite: bool = False, limits: Limits = Limits(),
                    progress: Callable[[str], None] | None = None) -> ExportSummary:
     """Write the dataset at ``out``; an existing one is only replaced with ``overwrite``.
 
+    Several workspaces (or shards of one) merge into one dataset: their episodes in the order
+    given, renumbered, and their tasks renumbered by first appearance. They must share the rig
+    (fps, joints, cameras, image sizes) and, for annotated variants, each task's scale.
     ``video`` defaults to the format's (``DEFAULT_VIDEO``); for v2.1 only ``limits.chunks_size``
     applies (episodes per chunk folder)."""
     if fmt not in FORMATS:
@@ -65,22 +74,42 @@ def export_dataset(ws_root: Path, out: Path, *, fmt: str = "lerobot-v3", variant
     out = Path(out)
     if out.exists() and not overwrite:
         raise ExportError(f"{out} exists; give --overwrite to replace it, or another --output folder")
-    ws = Workspace.open(ws_root)
-    cfg = load_rig(ws.rig_path())
-    episodes = ws.episodes()
-    if not episodes:
-        raise ExportError(f"workspace {ws.root} has no episodes; run `tapvla ingest` first")
-    colormap = load_stats(ws.root / "stats.json").colormap if variant in ("tap", "tap+clean") else "turbo"
-    manifests = {e["id"]: m for m in ws.manifests("ingest") for e in m["episodes"]}
-    first = manifests[episodes[0]]
+    roots = [Path(ws_root)] if isinstance(ws_root, (str, Path)) else [Path(r) for r in ws_root]
+    if not roots:
+        raise ExportError("no workspace to export")
+    spaces = [Workspace.open(r) for r in roots]
+    cfg = load_rig(spaces[0].rig_path())
+    annotated = variant in ("tap", "tap+clean")
+    units: list[tuple[Workspace, str, dict]] = []
+    scales: dict[str, tuple[float, float]] = {}
+    for ws in spaces:
+        other = load_rig(ws.rig_path())
+        same = (other.fps, other.robot.arm_joints, [c.name for c in other.cameras], [t.name for t in other.tactile])
+        if same != (cfg.fps, cfg.robot.arm_joints, [c.name for c in cfg.cameras], [t.name for t in cfg.tactile]):
+            raise ExportError(f"workspace {ws.root} has another rig (fps, joints, cameras or sensors) than {spaces[0].root}; "
+                              "export them as separate datasets")
+        if annotated:
+            for task, scale in _scales(ws).items():
+                if scales.setdefault(task, scale) != scale:
+                    raise ExportError(f"task {task!r} is drawn at another scale in {ws.root} than in an earlier workspace; "
+                                      "run `tapvla stats` and `tapvla annotate` on them with the same stats.json")
+        manifests = {e["id"]: m for m in ws.manifests("ingest") for e in m["episodes"]}
+        units += [(ws, eid, manifests[eid]) for eid in ws.episodes()]
+    if not units:
+        raise ExportError(f"workspace(s) {', '.join(str(r) for r in roots)} have no episodes; run `tapvla ingest` first")
+    colormap = load_stats(spaces[0].root / "stats.json").colormap if annotated else "turbo"
+    first = units[0][2]
     sizes = {("cameras", n): (c["width"], c["height"]) for n, c in first["cameras"].items()}
     sizes |= {("tactile", n): (t["width"], t["height"]) for n, t in first["tactile"].items()}
     views = views_for(cfg, variant, sizes, camera_names, resize)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".tmp-{os.getpid()}-{out.name}"
     shutil.rmtree(tmp, ignore_errors=True)
-    with ws.lock("export"):
-        n_action = len(ws.frames(episodes[0], ["action"]).column(0)[0].as_py())
+    with ExitStack() as locks:
+        for ws in {w.root.resolve(): w for w in spaces}.values():
+            locks.enter_context(ws.lock("export"))
+        ws0, eid0, _ = units[0]
+        n_action = len(ws0.frames(eid0, ["action"]).column(0)[0].as_py())
         action_names = _action_names(cfg.robot.arm_joints, n_action)
         writer: LeRobotV3Writer | LeRobotV21Writer
         if fmt == "lerobot-v2.1":
@@ -88,12 +117,11 @@ def export_dataset(ws_root: Path, out: Path, *, fmt: str = "lerobot-v3", variant
         else:
             writer = LeRobotV3Writer(tmp, cfg, views, action_names, cfg.fps, video, limits)
         try:
-            for eid in episodes:
-                m = manifests[eid]
+            for ws, eid, m in units:
                 got = {("cameras", n): (c["width"], c["height"]) for n, c in m["cameras"].items()}
                 if any(got[k] != sizes[k] for k in got if k in sizes):
-                    raise ExportError(f"episode {eid}: camera image sizes {got} differ from the first episode's {sizes}; "
-                                      "export them separately or use --resize")
+                    raise ExportError(f"episode {eid} of {ws.root}: camera image sizes {got} differ from the first "
+                                      f"episode's {sizes}; export them separately or use --resize")
                 writer.add_episode(ws, eid, colormap)
                 if progress:
                     progress(eid)

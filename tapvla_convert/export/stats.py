@@ -43,11 +43,38 @@ def vector_stats(values: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+def _quantile_from_counts(counts: np.ndarray, q: float) -> float:
+    """numpy's linear quantile of integer values 0..255 given how often each occurs (exact)."""
+    n = int(counts.sum())
+    h = (n - 1) * q
+    lo, hi = int(np.floor(h)), int(np.ceil(h))
+    cum = np.cumsum(counts)
+    v_lo = int(np.searchsorted(cum, lo, side="right"))  # value of the lo-th order statistic (0-based)
+    v_hi = int(np.searchsorted(cum, hi, side="right"))
+    return v_lo + (h - lo) * (v_hi - v_lo)
+
+
 def image_stats(images: list[np.ndarray]) -> dict[str, np.ndarray]:
-    """Stats per channel of sampled HWC uint8 images, in [0, 1], shaped (C, 1, 1)."""
-    stack = np.stack([downsample(i) for i in images]).astype(np.float64) / 255.0  # N, H, W, C
-    flat = stack.reshape(-1, stack.shape[-1])
-    out = {k: v.reshape(-1, 1, 1) for k, v in vector_stats(flat).items() if k != "count"}
+    """Stats per channel of sampled HWC uint8 images, in [0, 1], shaped (C, 1, 1).
+
+    Computed from each channel's 256-value histogram: the same numbers as numpy over the
+    pixels (quantiles exact, linear), several times faster than sorting them."""
+    small = [downsample(i) for i in images]
+    channels = small[0].shape[-1]
+    counts = np.zeros((channels, 256), dtype=np.int64)
+    for img in small:
+        for c in range(channels):
+            counts[c] += np.bincount(img[..., c].ravel(), minlength=256)
+    values = np.arange(256, dtype=np.float64)
+    n = counts.sum(axis=1).astype(np.float64)
+    mean = (counts * values).sum(axis=1) / n
+    var = (counts * (values[None, :] - mean[:, None]) ** 2).sum(axis=1) / n
+    out = {"min": np.array([np.flatnonzero(c)[0] for c in counts], dtype=np.float64),
+           "max": np.array([np.flatnonzero(c)[-1] for c in counts], dtype=np.float64),
+           "mean": mean, "std": np.sqrt(var)}
+    for key, q in QUANTILES.items():
+        out[key] = np.array([_quantile_from_counts(c, q) for c in counts])
+    out = {k: (v / 255.0).reshape(-1, 1, 1) for k, v in out.items()}
     out["count"] = np.array([len(images)])
     return out
 
