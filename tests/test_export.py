@@ -33,7 +33,7 @@ REQUIRE_LEROBOT = os.environ.get("TAPVLA_REQUIRE_LEROBOT") == "1"
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("exp")
-    recs = synthesize(root / "rec", tasks=("medicine",), episodes=2, time_scale=0.4, seed=3)
+    recs = synthesize(root / "rec", episodes=4, time_scale=0.4, seed=3)  # one of each task
     ws = root / "ws"
     runner = CliRunner()
     for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
@@ -257,8 +257,56 @@ def test_two_workspaces_merge_into_one_dataset(workspace: Path, tmp_path: Path) 
     ws = Workspace.open(workspace)
     n = len(ws.episodes())
     info = json.loads((out / "meta" / "info.json").read_text())
-    assert info["total_episodes"] == 2 * n and info["total_tasks"] == 1  # one task, renumbered once
+    assert info["total_episodes"] == 2 * n and info["total_tasks"] == 4  # the four tasks, numbered once
     eps = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pydict()
     assert eps["episode_index"] == list(range(2 * n))
     assert eps["length"][:n] == eps["length"][n:]
     assert eps["dataset_from_index"][n] == sum(eps["length"][:n])
+
+
+def test_files_rotate_by_size_and_chunks_fill_up(workspace: Path, tmp_path: Path) -> None:
+    from tapvla_convert.export.lerobot_v3 import Limits
+    from tapvla_convert.export.video import VideoSettings
+
+    out = tmp_path / "rotated"
+    export_dataset(workspace, out, limits=Limits(chunks_size=2, data_files_size_in_mb=0, video_files_size_in_mb=0),
+                   video=VideoSettings(codec="h264"))
+    report = validate(out)
+    assert report.ok, report.text()
+    eps = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pydict()
+    # A limit of 0 MB starts new files after every episode; two files per chunk folder.
+    assert list(zip(eps["data/chunk_index"], eps["data/file_index"])) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    key = "videos/observation.images.wrist"
+    assert list(zip(eps[f"{key}/chunk_index"], eps[f"{key}/file_index"])) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert all(t == 0.0 for t in eps[f"{key}/from_timestamp"])
+    if lerobot_python("0.4") is not None:
+        code = ("from lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
+                f"ds = LeRobotDataset('local/rot', root={str(out)!r}, video_backend='pyav')\n"
+                "print(len(ds), int(ds[len(ds) - 1]['episode_index']), tuple(ds[len(ds) - 1]['observation.images.wrist'].shape))")
+        res = subprocess.run([str(lerobot_python("0.4")), "-c", code], capture_output=True, text=True, timeout=600,
+                             env={**os.environ, **lerobot_env_vars()})
+        assert res.returncode == 0, res.stderr[-2000:]
+        n, last_ep, shape = res.stdout.strip().splitlines()[-1].split(" ", 2)
+        assert int(n) == sum(eps["length"]) and int(last_ep) == 3
+
+
+@pytest.mark.slow
+def test_a_killed_export_leaves_no_dataset_and_a_rerun_succeeds(workspace: Path, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "tapvla_convert.cli", "export", "-w", str(workspace), "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any((tmp_path).glob(".tmp-*-killed/videos")):
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()
+    assert any(tmp_path.glob(".tmp-*-killed"))  # what the killed run left
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert validate(out).ok
+    assert not any(tmp_path.glob(".tmp-*-killed"))  # cleaned up by the rerun

@@ -49,6 +49,20 @@ def _action_names(joints: tuple[str, ...], dim: int) -> list[str]:
     return names
 
 
+def _remove_abandoned(out: Path) -> None:
+    """Delete the temporary folders of earlier exports to ``out`` whose process is gone (killed runs)."""
+    for tmp in out.parent.glob(f".tmp-*-{out.name}"):
+        pid = tmp.name.split("-", 2)[1]
+        if not pid.isdigit():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(tmp, ignore_errors=True)
+        except PermissionError:
+            pass  # another user's live process
+
+
 def _scales(ws: Workspace) -> dict[str, tuple[float, float]]:
     stats = load_stats(ws.root / "stats.json")
     return {t: (ts.alpha_m_per_px, ts.clip_px) for t, ts in stats.tasks.items()}
@@ -103,6 +117,7 @@ def export_dataset(ws_root: Path | Sequence[Path], out: Path, *, fmt: str = "ler
     sizes |= {("tactile", n): (t["width"], t["height"]) for n, t in first["tactile"].items()}
     views = views_for(cfg, variant, sizes, camera_names, resize)
     out.parent.mkdir(parents=True, exist_ok=True)
+    _remove_abandoned(out)
     tmp = out.parent / f".tmp-{os.getpid()}-{out.name}"
     shutil.rmtree(tmp, ignore_errors=True)
     with ExitStack() as locks:
