@@ -40,7 +40,7 @@ META = ("meta/info.json", "meta/tasks.jsonl", "meta/episodes.jsonl", "meta/episo
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("exp21")
-    recs = synthesize(root / "rec", tasks=("medicine",), episodes=2, time_scale=0.4, seed=3)
+    recs = synthesize(root / "rec", episodes=4, time_scale=0.4, seed=3)  # one of each task
     ws = root / "ws"
     runner = CliRunner()
     for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
@@ -89,8 +89,8 @@ def test_every_variant_validates_with_the_v21_layout(datasets: dict[str, Path], 
     assert sorted(keys) == sorted(expected)
     assert list(info) == ["codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "total_videos",
                           "total_chunks", "chunks_size", "fps", "splits", "data_path", "video_path", "features"]
-    assert (info["total_episodes"], info["total_videos"], info["total_chunks"], info["chunks_size"]) == (2, 2 * len(keys), 1, 1000)
-    assert info["splits"] == {"train": "0:2"}
+    assert (info["total_episodes"], info["total_videos"], info["total_chunks"], info["chunks_size"]) == (4, 4 * len(keys), 1, 1000)
+    assert info["splits"] == {"train": "0:4"}
     assert list(info["features"])[-5:] == ["timestamp", "frame_index", "episode_index", "index", "task_index"]
     assert info["features"]["observation.images.wrist"]["info"]["video.codec"] == "av1"
     files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
