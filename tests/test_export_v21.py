@@ -94,8 +94,8 @@ def test_every_variant_validates_with_the_v21_layout(datasets: dict[str, Path], 
     assert list(info["features"])[-5:] == ["timestamp", "frame_index", "episode_index", "index", "task_index"]
     assert info["features"]["observation.images.wrist"]["info"]["video.codec"] == "av1"
     files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
-    assert files == sorted([*META, "data/chunk-000/episode_000000.parquet", "data/chunk-000/episode_000001.parquet",
-                            *(f"videos/chunk-000/{k}/episode_00000{e}.mp4" for k in keys for e in (0, 1))])
+    assert files == sorted([*META, *(f"data/chunk-000/episode_00000{e}.parquet" for e in range(4)),
+                            *(f"videos/chunk-000/{k}/episode_00000{e}.mp4" for k in keys for e in range(4))])
 
 
 def test_numbers_equal_the_workspace(datasets: dict[str, Path], workspace: Path) -> None:
@@ -139,7 +139,7 @@ def test_chunks_hold_chunks_size_episodes(workspace: Path, tmp_path: Path) -> No
     out = tmp_path / "chunked"
     export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64), limits=Limits(chunks_size=1))
     info = json.loads((out / "meta" / "info.json").read_text())
-    assert (info["chunks_size"], info["total_chunks"]) == (1, 2)
+    assert (info["chunks_size"], info["total_chunks"]) == (1, 4)
     assert (out / "data/chunk-001/episode_000001.parquet").is_file()
     assert (out / "videos/chunk-001/observation.images.wrist/episode_000001.mp4").is_file()
     assert validate(out).ok, validate(out).text()
@@ -274,8 +274,10 @@ def test_the_real_lerobot_03_loads_every_frame(datasets: dict[str, Path], worksp
         for k in range(len(f["frame_index"])):
             expected.append((ep, k, k / 10, f["instruction"][k], np.float32(f["joint_positions"][k]), np.float32(f["action"][k])))
     assert got["n"] == len(expected) and got["episodes"] == len(ws.episodes())
+    task_index: dict[str, int] = {}  # tasks are numbered by first appearance
     for i, (row, (ep, k, t, task, state, action)) in enumerate(zip(got["rows"], expected)):
-        assert (row["episode"], row["frame"], row["index"], row["task_index"], row["task"]) == (ep, k, i, 0, task)
+        want_task = task_index.setdefault(task, len(task_index))
+        assert (row["episode"], row["frame"], row["index"], row["task_index"], row["task"]) == (ep, k, i, want_task, task)
         assert abs(row["t"] - t) < 1e-6
         assert np.array_equal(np.float32(row["state"]), state) and np.array_equal(np.float32(row["action"]), action)
     # Action chunks: inside an episode, running over its end (padded with its last action), and at the next one's start.
