@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -79,3 +80,23 @@ def paper_rig_geometry():  # noqa: ANN201 - a RigGeometry
     from tapvla_convert.synth import default_rig_path, prepare_rig
 
     return prepare_rig(load_rig(default_rig_path())).geometry
+
+
+@pytest.fixture(scope="session")
+def pipeline_workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One synthetic demonstration of each task, through ingest, stats and annotate (no previews):
+    the workspace the export tests share (made once per session)."""
+    from click.testing import CliRunner
+
+    from tapvla_convert.cli import main
+    from tapvla_convert.synth import default_rig_path, synthesize
+
+    root = tmp_path_factory.mktemp("pipeline")
+    recs = synthesize(root / "rec", episodes=4, time_scale=0.4, seed=3)
+    ws = root / "ws"
+    runner = CliRunner()
+    for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
+                 ["stats", "-w", str(ws)], ["annotate", "-w", str(ws), "--no-preview"]):
+        res = runner.invoke(main, args)
+        assert res.exit_code == 0, res.output
+    return ws

@@ -23,7 +23,6 @@ from tapvla_convert.cli import main  # noqa: E402
 from tapvla_convert.export import export_dataset  # noqa: E402
 from tapvla_convert.export.lerobot_v3 import LeRobotV3Writer  # noqa: E402
 from tapvla_convert.export.validate import validate  # noqa: E402
-from tapvla_convert.synth import default_rig_path, synthesize  # noqa: E402
 from tapvla_convert.workspace import Workspace  # noqa: E402
 
 VARIANTS = ("tap", "vision", "tap+clean", "tactile-views", "tactile-features")
@@ -31,16 +30,9 @@ REQUIRE_LEROBOT = os.environ.get("TAPVLA_REQUIRE_LEROBOT") == "1"
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("exp")
-    recs = synthesize(root / "rec", episodes=4, time_scale=0.4, seed=3)  # one of each task
-    ws = root / "ws"
-    runner = CliRunner()
-    for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
-                 ["stats", "-w", str(ws)], ["annotate", "-w", str(ws), "--no-preview"]):
-        res = runner.invoke(main, args)
-        assert res.exit_code == 0, res.output
-    return ws
+def workspace(pipeline_workspace: Path) -> Path:
+    """The session's synthetic workspace: one demonstration of each task (tests/conftest.py)."""
+    return pipeline_workspace
 
 
 @pytest.fixture(scope="module")

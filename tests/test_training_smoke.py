@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lerobot_env import cache_root, lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.cli import main  # noqa: E402
-from tapvla_convert.synth import default_rig_path, synthesize  # noqa: E402
+from tapvla_convert.workspace import Workspace  # noqa: E402
 
 REQUIRE_LEROBOT = os.environ.get("TAPVLA_REQUIRE_LEROBOT") == "1"
 REPO = Path(__file__).resolve().parent.parent
@@ -53,17 +53,9 @@ def _lerobot_or_skip(version: str) -> Path:
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Two synthetic medicine demonstrations, ingested, with stats and annotations."""
-    root = tmp_path_factory.mktemp("train")
-    recs = synthesize(root / "rec", tasks=("medicine",), episodes=2, time_scale=0.4, seed=3)
-    ws = root / "ws"
-    runner = CliRunner()
-    for args in (["ingest", *(str(s.path) for s in recs), "-c", str(default_rig_path()), "-w", str(ws)],
-                 ["stats", "-w", str(ws)], ["annotate", "-w", str(ws), "--no-preview"]):
-        res = runner.invoke(main, args)
-        assert res.exit_code == 0, res.output
-    return ws
+def workspace(pipeline_workspace: Path) -> Path:
+    """The session's synthetic workspace: one demonstration of each task (tests/conftest.py)."""
+    return pipeline_workspace
 
 
 @pytest.fixture(scope="module")
@@ -242,4 +234,5 @@ def test_the_openpi_export_command_writes_the_keys_the_config_reads(workspace: P
     assert item["version"] == "v2.1"
     assert set(slots.values()) <= set(item["keys"])
     assert item["action"] == [10, 8] and item["state"] == [7] and item["image"] == [3, 224, 224]
-    assert item["prompt"].startswith("put the medicine bottle")
+    ws = Workspace.open(workspace)
+    assert item["prompt"] == ws.frames(ws.episodes()[0], ["instruction"]).column(0)[0].as_py()  # item 3 is in episode 0
