@@ -30,7 +30,7 @@ from tapvla_convert.stats import load_stats  # noqa: E402
 from tapvla_convert.workspace import Workspace  # noqa: E402
 
 FMT = "lerobot-v2.1"
-VARIANTS = ("tap", "vision", "tactile-features")
+VARIANTS = ("tap", "vision", "tap+clean", "tactile-views", "tactile-features")
 CAMERAS = ["observation.images.left_shoulder", "observation.images.right_shoulder", "observation.images.wrist"]
 REQUIRE_LEROBOT = os.environ.get("TAPVLA_REQUIRE_LEROBOT") == "1"
 META = ("meta/info.json", "meta/tasks.jsonl", "meta/episodes.jsonl", "meta/episodes_stats.jsonl", "meta/stats.json")
@@ -77,7 +77,10 @@ def test_every_variant_validates_with_the_v21_layout(datasets: dict[str, Path], 
     assert report.version == "v2.1"
     info = json.loads((root / "meta" / "info.json").read_text())
     keys = [k for k, f in info["features"].items() if f["dtype"] == "video"]
-    expected = CAMERAS + (["observation.tactile.left", "observation.tactile.right"] if variant == "tactile-features" else [])
+    extra = {"tactile-features": ["observation.tactile.left", "observation.tactile.right"],
+             "tactile-views": ["observation.images.tactile_left", "observation.images.tactile_right"],
+             "tap+clean": [f"{c}_clean" for c in CAMERAS]}
+    expected = CAMERAS + extra.get(variant, [])
     assert sorted(keys) == sorted(expected)
     assert list(info) == ["codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "total_videos",
                           "total_chunks", "chunks_size", "fps", "splits", "data_path", "video_path", "features"]
