@@ -100,3 +100,17 @@ def pipeline_workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
         res = runner.invoke(main, args)
         assert res.exit_code == 0, res.output
     return ws
+
+
+def fail_at_episode(monkeypatch: pytest.MonkeyPatch, writer_cls: type, at: int = 2) -> None:
+    """Make ``writer_cls.add_episode`` raise a full-disk error on its ``at``-th call (1-based)."""
+    calls = {"n": 0}
+    original = writer_cls.add_episode
+
+    def failing(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == at:
+            raise OSError(28, "No space left on device")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(writer_cls, "add_episode", failing)

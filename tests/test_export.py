@@ -16,6 +16,7 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from conftest import fail_at_episode  # noqa: E402
 from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.annotate import read_segments  # noqa: E402
@@ -103,16 +104,8 @@ def test_an_existing_dataset_is_not_overwritten_without_the_flag(workspace: Path
 
 
 def test_a_failed_export_leaves_nothing_behind(workspace: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    calls = {"n": 0}
     original = LeRobotV3Writer.add_episode
-
-    def failing(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise OSError(28, "No space left on device")
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(LeRobotV3Writer, "add_episode", failing)
+    fail_at_episode(monkeypatch, LeRobotV3Writer)
     out = tmp_path / "broken"
     with pytest.raises(OSError):
         export_dataset(workspace, out)

@@ -17,6 +17,7 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from conftest import fail_at_episode  # noqa: E402
 from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.cli import main  # noqa: E402
@@ -146,16 +147,8 @@ def test_overwrite_and_failure_leave_no_partial_dataset(workspace: Path, tmp_pat
     before = (out / "meta" / "info.json").read_bytes()
     with pytest.raises(ExportError, match="--overwrite"):
         export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64))
-    calls = {"n": 0}
     original = LeRobotV21Writer.add_episode
-
-    def failing(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise OSError(28, "No space left on device")
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(LeRobotV21Writer, "add_episode", failing)
+    fail_at_episode(monkeypatch, LeRobotV21Writer)
     with pytest.raises(OSError):
         export_dataset(workspace, out, fmt=FMT, variant="vision", resize=(48, 64), overwrite=True)
     assert (out / "meta" / "info.json").read_bytes() == before  # the old dataset is untouched
