@@ -114,3 +114,17 @@ def fail_at_episode(monkeypatch: pytest.MonkeyPatch, writer_cls: type, at: int =
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(writer_cls, "add_episode", failing)
+
+
+def workspace_rows(ws_root: Path) -> list[tuple]:
+    """What an exported dataset must hold, frame by frame, in export order: (episode index, frame index,
+    timestamp at 10 fps, task string, state float32, action float32)."""
+    from tapvla_convert.workspace import Workspace
+
+    ws = Workspace.open(ws_root)
+    rows = []
+    for ep, eid in enumerate(ws.episodes()):
+        f = ws.frames(eid).to_pydict()
+        for k in range(len(f["frame_index"])):
+            rows.append((ep, k, k / 10, f["instruction"][k], np.float32(f["joint_positions"][k]), np.float32(f["action"][k])))
+    return rows

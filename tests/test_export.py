@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import fail_at_episode  # noqa: E402
+from conftest import fail_at_episode, workspace_rows  # noqa: E402
 from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.annotate import read_segments  # noqa: E402
@@ -198,11 +198,7 @@ def test_the_real_lerobot_loads_every_frame(datasets: dict[str, Path], workspace
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(Path(str(out) + ".json").read_text())
     ws = Workspace.open(workspace)
-    expected_rows = []
-    for ep, eid in enumerate(ws.episodes()):
-        f = ws.frames(eid).to_pydict()
-        for k in range(len(f["frame_index"])):
-            expected_rows.append((ep, k, k / 10, f["instruction"][k], np.float32(f["joint_positions"][k]), np.float32(f["action"][k])))
+    expected_rows = workspace_rows(workspace)
     assert got["n"] == len(expected_rows) and got["episodes"] == len(ws.episodes())
     for row, (ep, k, t, task, state, action) in zip(got["rows"], expected_rows):
         assert (row["episode"], row["frame"], row["task"]) == (ep, k, task)

@@ -17,7 +17,7 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import fail_at_episode  # noqa: E402
+from conftest import fail_at_episode, workspace_rows  # noqa: E402
 from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.cli import main  # noqa: E402
@@ -256,11 +256,7 @@ def test_the_real_lerobot_03_loads_every_frame(datasets: dict[str, Path], worksp
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(Path(str(out) + ".json").read_text())
     ws = Workspace.open(workspace)
-    expected = []
-    for ep, eid in enumerate(ws.episodes()):
-        f = ws.frames(eid).to_pydict()
-        for k in range(len(f["frame_index"])):
-            expected.append((ep, k, k / 10, f["instruction"][k], np.float32(f["joint_positions"][k]), np.float32(f["action"][k])))
+    expected = workspace_rows(workspace)
     assert got["n"] == len(expected) and got["episodes"] == len(ws.episodes())
     task_index: dict[str, int] = {}  # tasks are numbered by first appearance
     for i, (row, (ep, k, t, task, state, action)) in enumerate(zip(got["rows"], expected)):
