@@ -1,7 +1,9 @@
-"""Forward-kinematics throughput: RobotKinematics (pytorch-kinematics, batched) vs plain numpy DH.
+"""Forward-kinematics throughput: RobotKinematics (numpy over the URDF tree, batched) vs plain numpy DH
+and vs pytorch-kinematics' own torch FK of the same chain.
 
 Run as ``python bench/bench_fk.py [--n 10000] [--repeats 5]``. Prints configurations/s
-(median over the repeats) and the speed-up against the baselines measured in the same run.
+(median over the repeats) and the speed-up against the baselines measured in the same run,
+batched and for one configuration per call (what the online annotator does each step).
 The numpy DH reference lives in ``tests/franka_dh.py`` (shared with the tests, which must
 not import from bench/), so that folder is put on sys.path here.
 """
@@ -50,20 +52,43 @@ def main() -> None:
         for n in range(args.n):
             franka_dh.fk_one(q[n], width[n])
 
+    chain = kin._model.chain  # the pytorch-kinematics chain RobotKinematics builds from the URDF
+    th = torch.from_numpy(kin._joint_vector(q, width))
+
+    def torch_fk() -> None:
+        with torch.inference_mode():
+            chain.forward_kinematics_tensor(th)
+
+    m = min(args.n, 1000)
+
+    def ours_one() -> None:
+        for n in range(m):
+            kin.fk(q[n:n + 1], width[n:n + 1], links=links)
+
+    def torch_one() -> None:
+        with torch.inference_mode():
+            for n in range(m):
+                chain.forward_kinematics_tensor(th[n:n + 1])
+
     loop_repeats = max(1, args.repeats // 2)  # the per-configuration loop is slow; keep the run short
     cases = {
-        "RobotKinematics.fk (pytorch-kinematics, float64)": (lambda: kin.fk(q, width, links=links), args.repeats),
-        "numpy DH, batched": (lambda: franka_dh.fk_batch(q, width), args.repeats),
-        "numpy DH, Python loop per configuration": (loop, loop_repeats),
+        "RobotKinematics.fk (numpy, URDF tree, float64)": (lambda: kin.fk(q, width, links=links), args.repeats, args.n),
+        "pytorch-kinematics forward_kinematics_tensor": (torch_fk, args.repeats, args.n),
+        "numpy DH, batched": (lambda: franka_dh.fk_batch(q, width), args.repeats, args.n),
+        "numpy DH, Python loop per configuration": (loop, loop_repeats, args.n),
+        "RobotKinematics.fk, one configuration per call": (ours_one, loop_repeats, m),
+        "pytorch-kinematics, one configuration per call": (torch_one, loop_repeats, m),
     }
-    rates = {name: args.n / _median_seconds(fn, reps) for name, (fn, reps) in cases.items()}
+    rates = {name: count / _median_seconds(fn, reps) for name, (fn, reps, count) in cases.items()}
 
     print(f"FK of {args.n} configurations, {len(links)} links each, median of {args.repeats} runs "
           f"({loop_repeats} for the loop); torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"numpy {np.__version__}")
     ours = rates[next(iter(cases))]
+    ours_single = rates["RobotKinematics.fk, one configuration per call"]
     for name, rate in rates.items():
-        print(f"  {name:<50} {rate:>12,.0f} configs/s   RobotKinematics is {ours / rate:6.1f}x")
+        mine = ours_single if "one configuration" in name else ours  # like against like: per call vs per call
+        print(f"  {name:<50} {rate:>12,.0f} configs/s   RobotKinematics is {mine / rate:6.1f}x")
 
 
 if __name__ == "__main__":

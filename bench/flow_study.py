@@ -18,8 +18,10 @@ Two references, each independent of the flow under test:
   annotation draws, including the plain gel between markers).
 
 Timing: one core (``cv2.setNumThreads(1)``), the whole ``shear_field`` call (resizing
-included) on real frame pairs, the best of several interleaved rounds of a median. Ingest
-wants >= 100 frames/s with two tactile sensors, i.e. about 5 ms per pair.
+included) on real frame pairs, the best of several interleaved rounds of a median. The
+budget is the online annotator's: one control step (two gels + three 640x480 views drawn)
+within 5 ms on one core, of which the drawing takes ~2.2 ms, leaves ~1.2 ms per pair (ingest
+at 100 frames/s would allow 5 ms).
 """
 
 from __future__ import annotations
@@ -48,11 +50,12 @@ W, H, M_PER_PX = 320, 240, 5.8e-5  # GelSight Mini: 18.6 mm over 320 px
 ROWS, COLS = 6, 8
 PLANE = SensorPlane(W, H, M_PER_PX)
 REAL_AVI = _ROOT.parent / "shared" / "data" / "real" / "gelsight_mini_press_shear_twist.avi"
-TARGET_MS = 5.0  # 100 frames/s x 2 sensors on one core
+TARGET_MS = 1.2  # the online step's 5 ms on one core, less ~2.2 ms of drawing, over 2 gels
 
-DEFAULT = FlowParams()  # the config's default before this study (winsize 31, poly_n 7)
-OPENCV_COMMON = FlowParams(winsize=15, poly_n=5, poly_sigma=1.2)
-HALF = FlowParams(method="farneback_half", scale=0.5)
+DEFAULT = FlowParams(scale=1.0, winsize=31, iterations=3, poly_n=7, poly_sigma=1.5)  # full resolution, the first default
+OPENCV_COMMON = replace(DEFAULT, winsize=15, poly_n=5, poly_sigma=1.2)
+HALF = FlowParams(method="farneback_half", scale=0.5, poly_n=7, poly_sigma=1.5)
+QUARTER = FlowParams(method="farneback", scale=0.25)
 
 SETTINGS: dict[str, FlowParams] = {
     "fb w15 p5 (OpenCV common)": OPENCV_COMMON,
@@ -60,7 +63,7 @@ SETTINGS: dict[str, FlowParams] = {
     "fb w21 p5": replace(DEFAULT, winsize=21, poly_n=5, poly_sigma=1.1),
     "fb w21 p7": replace(DEFAULT, winsize=21),
     "fb w31 p5": replace(DEFAULT, poly_n=5, poly_sigma=1.1),
-    "fb w31 p7 (prior default)": DEFAULT,
+    "fb w31 p7 (first default)": DEFAULT,
     "fb w31 p7 L5": replace(DEFAULT, levels=5),
     "fb w31 p7 it5": replace(DEFAULT, iterations=5),
     "fb w41 p7": replace(DEFAULT, winsize=41),
@@ -68,9 +71,14 @@ SETTINGS: dict[str, FlowParams] = {
     "half w15 p5": replace(HALF, winsize=15, poly_n=5, poly_sigma=1.1),
     "half w15 p7": replace(HALF, winsize=15),
     "half w21 p7": replace(HALF, winsize=21),
-    "dis ultrafast": FlowParams(method="dis", dis_preset="ultrafast"),
-    "dis fast": FlowParams(method="dis", dis_preset="fast"),
-    "dis medium": FlowParams(method="dis", dis_preset="medium"),
+    "0.3 w9 p5": replace(QUARTER, scale=0.3, winsize=9, poly_n=5, poly_sigma=1.1),
+    "quarter w5 p5": replace(QUARTER, winsize=5, poly_n=5, poly_sigma=1.1),
+    "quarter w7 p5": replace(QUARTER, winsize=7, poly_n=5, poly_sigma=1.1),
+    "quarter w7 p7": replace(QUARTER, winsize=7, poly_n=7, poly_sigma=1.5),
+    "quarter w9 p5": replace(QUARTER, winsize=9, poly_n=5, poly_sigma=1.1),
+    "dis ultrafast": FlowParams(method="dis", scale=1.0, dis_preset="ultrafast"),
+    "dis fast": FlowParams(method="dis", scale=1.0, dis_preset="fast"),
+    "dis medium": FlowParams(method="dis", scale=1.0, dis_preset="medium"),
 }
 
 
@@ -232,9 +240,10 @@ def _stats(e: np.ndarray) -> str:
     return f"{e.mean():.3f} / {np.percentile(e, 95):.3f}"
 
 
-PREVIOUS = "fb w31 p7 (prior default)"
-RECOMMENDED = "half w15 p5"  # the study's pick; the paragraph under "Choice" is written from the numbers
-PER_LOAD = ["fb w15 p5 (OpenCV common)", "fb w21 p7", PREVIOUS, "half w15 p5", "half w15 p7", "dis ultrafast", "dis medium"]
+PREVIOUS = "fb w31 p7 (first default)"  # the timing baseline: full resolution, window = marker spacing
+HALF_DEFAULT = "half w15 p5"  # the default before the online budget was measured
+RECOMMENDED = "quarter w7 p5"  # the study's pick; the paragraph under "Choice" is written from the numbers
+PER_LOAD = ["fb w15 p5 (OpenCV common)", PREVIOUS, HALF_DEFAULT, "0.3 w9 p5", RECOMMENDED, "dis ultrafast", "dis medium"]
 
 
 @dataclass
@@ -298,7 +307,7 @@ def main() -> None:
 def results_table(results: dict[str, Result]) -> list[str]:
     base_ms = results[PREVIOUS].ms
     rows = [
-        "| setting | synthetic EPE mean / p95 (px) | real pt all mean / p95 | real pt contact mean / p95 | real cell contact mean / p95 | ms / pair (1 core) | vs previous default | <= 5 ms |",
+        "| setting | synthetic EPE mean / p95 (px) | real pt all mean / p95 | real pt contact mean / p95 | real cell contact mean / p95 | ms / pair (1 core) | vs fb w31 | <= 1.2 ms |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
@@ -324,13 +333,17 @@ def load_table(results: dict[str, Result]) -> list[str]:
 
 
 def choice_text(results: dict[str, Result]) -> str:
-    prev, rec = results[PREVIOUS], results[RECOMMENDED]
-    fb = {n: r for n, r in results.items() if n.startswith(("fb", "half"))}
-    best_synth = min(fb, key=lambda n: fb[n].synth.mean())
+    prev, half, rec = results[PREVIOUS], results[HALF_DEFAULT], results[RECOMMENDED]
+    fb = {n: r for n, r in results.items() if not n.startswith("dis")}
+    best_synth = min((n for n in fb if n.startswith("fb")), key=lambda n: fb[n].synth.mean())
     fast_fb = [n for n, r in fb.items() if r.ms <= TARGET_MS]
+    dis = results["dis ultrafast"]
 
     def real(r: Result, key: str) -> str:
         return _stats(r.real[key]) if r.real else "-"
+
+    def mean(r: Result, key: str) -> float:
+        return float(r.real[key].mean()) if r.real else float("nan")
 
     signal = ""
     if prev.real is not None:
@@ -342,35 +355,42 @@ def choice_text(results: dict[str, Result]) -> str:
 - **The window must match the marker spacing.** At full resolution winsize 31 (the spacing,
   ~30.5 px) is the most accurate Farneback setting on the synthetic gel (`{best_synth}`:
   {_stats(fb[best_synth].synth)} px; `fb w31 p7` {_stats(prev.synth)}); OpenCV's common winsize 15 is
-  {w15.synth.mean() / prev.synth.mean():.0f}x worse ({_stats(w15.synth)} px), and 21 and 41 are worse too
-  ({fb["fb w21 p7"].synth.mean():.3f}, {fb["fb w41 p7"].synth.mean():.3f} px mean). Between the markers the gel is
+  {w15.synth.mean() / prev.synth.mean():.0f}x worse ({_stats(w15.synth)} px). Between the markers the gel is
   plain and lit by lights fixed to the sensor, so a window that does not reach the
   neighbouring markers pulls the flow towards zero. At half resolution the spacing is ~15 px
-  and winsize 11 to 15 is best (11 by 0.006 px on the
-  synthetic gel, 15 on the real cells). poly_n 5 vs 7, 5 pyramid levels or 5 iterations change
-  the accuracy by less than 0.005 px; poly_n 5 is ~10 % faster, 5 iterations ~30 % slower.
-- **On the real video** every Farneback setting follows the markers themselves equally well
-  (point errors ~{prev.real["contact"].mean() if prev.real else float("nan"):.2f} px mean in contact, about the LK reference's own
-  noise); the pooled cells, which include the plain gel between markers, separate them as
-  the synthetic gel does (winsize 15 at full resolution: {real(w15, "cell")} px; winsize 31:
-  {real(prev, "cell")} px). Larger windows (41, half-resolution 21) score a little better on real
-  cells and worse on the exact synthetic reference: the linear interpolation between markers
-  that the real-cell reference uses is itself smooth.
-- **Speed.** No full-resolution Farneback meets 5 ms per pair on this machine's core
-  (previous default {prev.ms:.1f} ms); Farneback settings that do: {", ".join(f"`{n}`" for n in fast_fb) or "none"}.
-  DIS ultrafast is fastest ({results["dis ultrafast"].ms:.2f} ms) but less accurate
-  (synthetic {_stats(results["dis ultrafast"].synth)} px, real points {real(results["dis ultrafast"], "contact")} px);
-  DIS medium is both slower than half-resolution Farneback and less accurate.
-- **Recommended default: Farneback at half resolution (`farneback_half`), winsize 15, poly_n 5,
-  poly_sigma 1.1** (pyr_scale 0.5, levels 3, iterations 3), the paper's method: synthetic
-  {_stats(rec.synth)} px (previous default {_stats(prev.synth)}), real points in contact
-  {real(rec, "contact")} px ({real(prev, "contact")}), real cells {real(rec, "cell")} px ({real(prev, "cell")}), at
-  {rec.ms:.2f} ms per pair, {prev.ms / rec.ms:.1f}x faster than the previous default. The
-  accuracy given up ({rec.synth.mean() - prev.synth.mean():+.3f} px mean) is far below the shear being
-  drawn{signal}.
-- **Other choices stay selectable** per sensor in the rig config: `flow: {{method: farneback,
-  scale: 1.0, winsize: 31, poly_n: 7, poly_sigma: 1.5}}` (the most accurate, ~{prev.ms / rec.ms:.0f}x slower)
-  or `flow: {{method: dis, dis_preset: ultrafast}}` (the fastest)."""
+  (winsize 11 to 15 best), at quarter resolution ~7.6 px (winsize 7: real points
+  {real(results["quarter w7 p5"], "contact")} px vs {real(results["quarter w5 p5"], "contact")} for 5 and
+  {real(results["quarter w9 p5"], "contact")} for 9). poly_n 5 vs 7, 5 pyramid levels or 5 iterations
+  change the accuracy little; 5 iterations cost ~30 % more.
+- **On the real video** every setting from half resolution up follows the markers about
+  equally well (point errors ~{mean(prev, "contact"):.2f} px mean in contact, about the LK
+  reference's own noise); the pooled cells, which include the plain gel between markers,
+  separate the windows as the synthetic gel does (winsize 15 at full resolution:
+  {real(w15, "cell")} px; winsize 31: {real(prev, "cell")} px). At quarter resolution a marker is
+  only a few pixels across and the point errors double ({real(rec, "contact")} px).
+- **Speed.** The budget is the online annotator's: a control step (two gels, three 640x480
+  views drawn) within 5 ms on one core, where the drawing itself takes ~2.2 ms
+  (`bench/bench_annotate.py`), leaves ~{TARGET_MS:.1f} ms per pair; ingest's 100 frames/s would
+  allow 5 ms. Full resolution costs {prev.ms:.1f} ms a pair on this machine's core, half
+  resolution {half.ms:.2f} ms: two gels alone exceed the step. Farneback settings within
+  {TARGET_MS:.1f} ms: {", ".join(f"`{n}`" for n in fast_fb) or "none"}. DIS ultrafast is the fastest
+  ({dis.ms:.2f} ms) and less accurate (synthetic {_stats(dis.synth)} px, real points
+  {real(dis, "contact")} px); DIS medium is slower than half-resolution Farneback and less accurate.
+- **Recommended default: Farneback at quarter resolution (`method: farneback`, `scale: 0.25`),
+  winsize 7, poly_n 5, poly_sigma 1.1** (pyr_scale 0.5, levels 3, iterations 3), the paper's
+  method: synthetic {_stats(rec.synth)} px, real points in contact {real(rec, "contact")} px, real
+  cells {real(rec, "cell")} px, at {rec.ms:.2f} ms per pair, {half.ms / rec.ms:.1f}x faster than half
+  resolution (synthetic {_stats(half.synth)}, real points {real(half, "contact")}, real cells
+  {real(half, "cell")} px) and {prev.ms / rec.ms:.0f}x faster than full resolution. The accuracy given
+  up ({rec.synth.mean() - half.synth.mean():+.3f} px synthetic, {mean(rec, "contact") - mean(half, "contact"):+.2f} px on
+  real markers, {mean(rec, "cell") - mean(half, "cell"):+.2f} px on real cells) is far below the shear being drawn{signal}, and much less than a drawn
+  pixel once alpha scales it.
+- **Other choices stay selectable** per sensor in the rig config, for rigs that annotate
+  offline only or have a faster robot computer (offline and online must use the same
+  setting, so choose it before recording a dataset): `flow: {{method: farneback_half,
+  winsize: 15}}` ({half.ms / rec.ms:.0f}x slower, more accurate on real markers), `flow: {{method:
+  farneback, scale: 1.0, winsize: 31, poly_n: 7, poly_sigma: 1.5}}` (the most accurate,
+  ~{prev.ms / rec.ms:.0f}x slower) or `flow: {{method: dis, dis_preset: ultrafast}}`."""
 
 
 DATA_CELLS: list[np.ndarray | None] = []  # the real video's per-frame cell references, for the summary
@@ -414,10 +434,10 @@ rewrites this file).
   interpolation is itself an approximation that favours smooth (large-window) fields.
 - **Speed**: the whole `shear_field` call on {len(range(70, 219, 5))} real frame pairs, one OpenCV thread
   (`cv2.setNumThreads(1)`), best of several interleaved rounds of the median time.
-  Ingest wants >= 100 frames/s with two sensors on one core: about 5 ms per pair. Machine:
-  {_cpu()} (a shared virtual machine), OpenCV {cv2.__version__}; *vs previous default* is
-  the ratio to `fb w31 p7` timed in the same run, which carries over to other machines
-  better than the milliseconds do.
+  The online step's 5 ms on one core, less the drawing, leaves ~{TARGET_MS:.1f} ms per pair (see
+  "Speed" below). Machine: {_cpu()} (a shared virtual machine), OpenCV {cv2.__version__};
+  *vs fb w31* is the ratio to `fb w31 p7` timed in the same run, which carries over to other
+  machines better than the milliseconds do.
 
 Settings: `fb` = `farneback` at full resolution, `half` = `farneback_half` (flow on the image
 reduced by 2, winsize in half-resolution pixels), `wN` = winsize, `p5` / `p7` = poly_n 5

@@ -27,7 +27,7 @@ gripper:
     field: position
     reduce: sum               # the two finger positions add up to the width
     stamp: header
-    policy: interpolate
+    policy: corners           # linear, but starts and stops placed where the straight runs meet (docs/sync.md)
     tolerance_s: 0.1
   command:
     topic: /teleop/gripper_command
@@ -81,9 +81,11 @@ tactile:
     m_per_px: 5.8e-5          # GelSight Mini: 18.6 mm over 320 px
     axes: {u: "+x", v: "-y"}  # image columns run along sensor +x, rows along sensor -y
     grid: {rows: 6, cols: 8}
-    # Farneback at half resolution with the window near the (halved) marker spacing:
-    # 4x faster than full resolution and within 0.02 px of it (docs/flow_parameters.md).
-    flow: {method: farneback_half, pyr_scale: 0.5, levels: 3, winsize: 15, iterations: 3, poly_n: 5, poly_sigma: 1.1}
+    # The default flow, written out: Farneback at a quarter of the image size, the window at the
+    # (quartered) marker spacing, ~1 ms a pair so the online step fits 5 ms; for offline-only
+    # rigs `{method: farneback_half, winsize: 15}` is ~3x slower and closer on real markers
+    # (docs/flow_parameters.md). Offline and online must use the same setting.
+    flow: {method: farneback, scale: 0.25, pyr_scale: 0.5, levels: 3, winsize: 7, iterations: 3, poly_n: 5, poly_sigma: 1.1}
   - name: right
     topic: /gelsight_right/image_raw
     type: sensor_msgs/msg/Image
@@ -96,7 +98,7 @@ tactile:
     m_per_px: 5.8e-5
     axes: {u: "+x", v: "-y"}
     grid: {rows: 6, cols: 8}
-    flow: {method: farneback_half, pyr_scale: 0.5, levels: 3, winsize: 15, iterations: 3, poly_n: 5, poly_sigma: 1.1}
+    flow: {method: farneback, scale: 0.25, pyr_scale: 0.5, levels: 3, winsize: 7, iterations: 3, poly_n: 5, poly_sigma: 1.1}
 
 action:
   joints: delta_next          # delta_next: q[t+1] - q[t] | none

@@ -80,14 +80,26 @@ def lift_shear(sensor: TactileSensor, pooled_px: np.ndarray, scale: Scale) -> tu
     return start, end, value
 
 
-def _to_camera(T_world_cam: np.ndarray, T_world_sensor: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Sensor-frame points ``(N, P, 3)`` -> camera frame, with element-wise arithmetic (batch-invariant)."""
-    R, t = T_world_sensor[:, None, :3, :3], T_world_sensor[:, None, :3, 3]
-    w = [R[..., i, 0] * pts[..., 0] + R[..., i, 1] * pts[..., 1] + R[..., i, 2] * pts[..., 2] + t[..., i] for i in range(3)]
+def _to_world(T_world_sensor: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
+    """Sensor-frame points ``(P, 3)`` or ``(N, P, 3)`` -> world x, y, z ``(N, P)`` each (element-wise: batch-invariant)."""
+    return _rotate_translate(T_world_sensor[:, None, :3, :3], T_world_sensor[:, None, :3, 3], pts)
+
+
+def _rotate_translate(R: np.ndarray, t: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
+    """``R p + t`` per point, element-wise: ``R`` ``(N, P|1, 3, 3)``, ``t`` ``(N, P|1, 3)``, ``pts`` ``(N|1, P, 3)``."""
+    return [R[..., i, 0] * pts[..., 0] + R[..., i, 1] * pts[..., 1] + R[..., i, 2] * pts[..., 2] + t[..., i] for i in range(3)]
+
+
+def _world_to_camera(T_world_cam: np.ndarray, w: list[np.ndarray]) -> np.ndarray:
+    """World x, y, z ``(N, P)`` -> camera-frame points ``(N, P, 3)``: ``R^T (w - t)``, element-wise."""
     Rc, tc = T_world_cam[:, None, :3, :3], T_world_cam[:, None, :3, 3]
     d = [w[i] - tc[..., i] for i in range(3)]
-    c = [Rc[..., 0, i] * d[0] + Rc[..., 1, i] * d[1] + Rc[..., 2, i] * d[2] for i in range(3)]  # R^T (w - t)
-    return np.stack(c, axis=-1)
+    return np.stack([Rc[..., 0, i] * d[0] + Rc[..., 1, i] * d[1] + Rc[..., 2, i] * d[2] for i in range(3)], axis=-1)
+
+
+def _to_camera(T_world_cam: np.ndarray, T_world_sensor: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Sensor-frame points ``(N, P, 3)`` -> camera frame, with element-wise arithmetic (batch-invariant)."""
+    return _world_to_camera(T_world_cam, _to_world(T_world_sensor, pts))
 
 
 def project_segments(camera: MountedCamera, T_world_cam: np.ndarray, T_world_sensor: np.ndarray,
@@ -152,18 +164,38 @@ def draw_segments(image: np.ndarray, segs: FrameSegments, lut: np.ndarray, thick
     k = float(1 << _SHIFT)
     sx, sy = scale_xy
     # Pixel centres are at integers; cv2's fixed-point coordinates are centre-based too.
-    p0 = np.round(np.stack([segs.start[:, 0] * sx + (sx - 1) / 2, segs.start[:, 1] * sy + (sy - 1) / 2], -1) * k).astype(np.int64)
-    p1 = np.round(np.stack([segs.end[:, 0] * sx + (sx - 1) / 2, segs.end[:, 1] * sy + (sy - 1) / 2], -1) * k).astype(np.int64)
-    colours = lut[np.clip(np.round(segs.value * 255), 0, 255).astype(np.int64)]
-    for a, b, c in zip(p0, p1, colours):
-        col = (int(c[0]), int(c[1]), int(c[2]))
-        if arrows and (a != b).any():
-            length = float(np.hypot(*(b - a))) / k
+    f0 = np.stack([segs.start[:, 0] * sx + (sx - 1) / 2, segs.start[:, 1] * sy + (sy - 1) / 2], -1)
+    f1 = np.stack([segs.end[:, 0] * sx + (sx - 1) / 2, segs.end[:, 1] * sy + (sy - 1) / 2], -1)
+    colours = lut[np.clip(np.round(segs.value * 255), 0, 255).astype(np.int64)].tolist()
+    # Plain Python ints for cv2 (converting numpy scalars one by one costs as much as the drawing).
+    if t > 1 and not arrows:
+        # A thick line as one anti-aliased filled bar (square caps): a third of cv2.line's cost,
+        # which fills the body and two round caps as three polygons.
+        for bar, col in zip(list(_bars(f0, f1, t)), colours):
+            cv2.fillConvexPoly(out, bar, col, cv2.LINE_AA, _SHIFT)
+        return out
+    p0 = np.round(f0 * k).astype(np.int64)
+    p1 = np.round(f1 * k).astype(np.int64)
+    for (a0, a1), (b0, b1), col in zip(p0.tolist(), p1.tolist(), colours):
+        if arrows and (a0 != b0 or a1 != b1):
+            length = float(np.hypot(b0 - a0, b1 - a1)) / k
             tip = min(0.35, 4.0 * t / max(length, 1e-9))
-            cv2.arrowedLine(out, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), col, t, cv2.LINE_AA, _SHIFT, tip)
+            cv2.arrowedLine(out, (a0, a1), (b0, b1), col, t, cv2.LINE_AA, _SHIFT, tip)
         else:
-            cv2.line(out, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), col, t, cv2.LINE_AA, _SHIFT)
+            cv2.line(out, (a0, a1), (b0, b1), col, t, cv2.LINE_AA, _SHIFT)
     return out
+
+
+def _bars(p0: np.ndarray, p1: np.ndarray, thickness: int) -> np.ndarray:
+    """Corners ``(M, 4, 2)`` (cv2 fixed point) of bars ``thickness`` wide around segments ``p0 -> p1``
+    (pixels ``(M, 2)``), extended by half the thickness at both ends; a zero-length segment is a square dot."""
+    d = p1 - p0
+    length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    along = np.where(length[:, None] > 1e-9, d / np.maximum(length, 1e-9)[:, None], np.array([1.0, 0.0]))
+    a = along * (thickness / 2.0)
+    n = np.stack([-a[:, 1], a[:, 0]], axis=-1)
+    corners = np.stack([p0 - a + n, p1 + a + n, p1 + a - n, p0 - a - n], axis=1)
+    return np.round(corners * float(1 << _SHIFT)).astype(np.int32)
 
 
 Lifted = dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -196,22 +228,33 @@ def view_segments(camera: MountedCamera, sensors: list[TactileSensor], T_world_c
 
     ``valid`` (per sensor, ``(N,)`` bool): frames where that sensor's field is known; where
     it is not (a silent sensor, ``tactile_valid`` false) nothing is drawn for it.
+
+    Both ends of every sensor's vectors go through one camera transform, one projection and
+    one clip (the same element-wise arithmetic as :func:`project_segments`, so the same
+    numbers): the per-call overhead, not the arithmetic, is what a single online frame pays.
     """
-    parts = []
-    offset = 0
+    n = T_world_cam.shape[0]
+    starts, ends, rots, shifts, values, masks = [], [], [], [], [], []
     for s in sensors:
         start, end, value = lifted[s.name]
-        uv0, uv1, ok = project_segments(camera, T_world_cam, T_world_sensor[s.name], start, end)
+        T = T_world_sensor[s.name]
+        k = start.shape[0]
+        starts.append(np.broadcast_to(start, (n, k, 3)))
+        ends.append(end)
+        rots.append(np.broadcast_to(T[:, None, :3, :3], (n, k, 3, 3)))
+        shifts.append(np.broadcast_to(T[:, None, :3, 3], (n, k, 3)))
+        values.append(np.broadcast_to(value, (n, k)))
+        ok = np.ones((n, k), dtype=bool)
         if valid is not None and s.name in valid:
             ok = ok & np.asarray(valid[s.name], dtype=bool)[:, None]
-        parts.append((uv0, uv1, value, ok, offset + np.arange(start.shape[0])))
-        offset += start.shape[0]
-    n = T_world_cam.shape[0]
-    out = []
-    for i in range(n):
-        keep = [p[3][i] for p in parts]
-        out.append(FrameSegments(np.concatenate([p[0][i][k] for p, k in zip(parts, keep)]),
-                                 np.concatenate([p[1][i][k] for p, k in zip(parts, keep)]),
-                                 np.concatenate([np.broadcast_to(p[2][i], k.shape)[k] for p, k in zip(parts, keep)]),
-                                 np.concatenate([p[4][k] for p, k in zip(parts, keep)])))
-    return out
+        masks.append(ok)
+    # Every point with its own sensor's pose, all starts then all ends: one transform for the lot.
+    world = _rotate_translate(np.concatenate(rots + rots, axis=1), np.concatenate(shifts + shifts, axis=1),
+                              np.concatenate(starts + ends, axis=1))
+    p = sum(v.shape[1] for v in values)
+    uv, front = camera.model.project(_world_to_camera(T_world_cam, world))
+    uv0, uv1, inside = clip_to_image(uv[:, :p], uv[:, p:], camera.model.width, camera.model.height)
+    keep = front[:, :p] & front[:, p:] & inside & np.concatenate(masks, axis=1)
+    value_all = np.concatenate(values, axis=1)
+    cell = np.arange(p)
+    return [FrameSegments(uv0[i][keep[i]], uv1[i][keep[i]], value_all[i][keep[i]], cell[keep[i]]) for i in range(n)]

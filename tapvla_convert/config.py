@@ -135,14 +135,17 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class FlowParams:
+    """Optical-flow settings; the defaults are the measured choice of docs/flow_parameters.md
+    (Farneback at quarter resolution, window 7 = the marker spacing there)."""
+
     method: str = "farneback"
-    scale: float = 1.0
+    scale: float | None = None  # None: the method's own (farneback 0.25, farneback_half 0.5, dis 1.0)
     pyr_scale: float = 0.5
     levels: int = 3
-    winsize: int = 31
+    winsize: int = 7
     iterations: int = 3
-    poly_n: int = 7
-    poly_sigma: float = 1.5
+    poly_n: int = 5
+    poly_sigma: float = 1.1
     dis_preset: str = "medium"
 
 
@@ -705,7 +708,7 @@ def _stream_problems(data: Mapping[str, Any]) -> Iterator[tuple[Place, str]]:
         yield ("action", "gripper"), f"{action.get('gripper', 'command')!r} needs gripper.{wanted}; give it, or set action.gripper: none"
     if action.get("gripper") == "width_threshold" and "threshold" not in action and src != "width":
         yield ("action",), "missing required key 'threshold' (the width for 'width_threshold'; the grasp rule does not read the width)"
-    if gripper.get("command", {}).get("policy") == "interpolate":
+    if gripper.get("command", {}).get("policy") in ("interpolate", "corners"):
         yield ("gripper", "command", "policy"), "a gripper command is never interpolated; use hold or nearest"
     arm = data["robot"]["arm_joints"]
     for where, stream in ((("joint_state",), data["joint_state"]), (("action", "source"), action.get("source"))):
@@ -747,7 +750,7 @@ def _stream(section: Mapping[str, Any], def_name: str, **defaults: Any) -> Strea
 
 #: Per-stream defaults that differ by role (the shared source schema cannot hold them).
 _GRIPPER_DEFAULTS = {
-    "width": {"policy": "interpolate", "tolerance_s": 0.1},
+    "width": {"policy": "corners", "tolerance_s": 0.1},  # a gripper stops and starts: see sync.take_at
     "command": {"policy": "hold", "tolerance_s": 1.0},
     "force": {"policy": "interpolate", "tolerance_s": 0.1},
 }
@@ -808,7 +811,7 @@ def _build_tactile(s: Mapping[str, Any]) -> TactileConfig:
     f = _filled(s.get("flow"), "flow")
     flow = FlowParams(
         method=f["method"],
-        scale=float(f.get("scale", 0.5 if f["method"] == "farneback_half" else 1.0)),
+        scale=float(f["scale"]) if "scale" in f else None,
         pyr_scale=float(f["pyr_scale"]),
         levels=int(f["levels"]),
         winsize=int(f["winsize"]),

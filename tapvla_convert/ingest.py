@@ -33,7 +33,7 @@ from .sources import open_recording
 from .sources.base import Stamp
 from .sources.decode import MAX_IMAGE_PIXELS, compressed_bytes, compressed_format, decode_image, field_value
 from .sync import (Ordered, Selection, clock_jumps, common_span, fill_zero_stamps, frame_grid, order_messages, select,
-                   take)
+                   take_at)
 from .tactile import ShearEstimator
 from .workspace import (ParquetSink, Workspace, disk_full_message, is_disk_full, safe_name, sha256_file, sha256_json,
                         write_parquet)
@@ -373,7 +373,7 @@ class _Plan:
         src = {s.name: s.source for s in streams_of(cfg)}[name]
         st, values = self.small[name]
         sel = select(st, stamps, src.policy, int(round(src.tolerance_s * 1e9)))
-        return take(values, sel)
+        return take_at(st, values, stamps, sel, src.policy)
 
     def episode_sizes(self, recording_id: str) -> list[tuple[str, int]]:
         return [(episode_id(recording_id, j, len(self.segments)), int(seg.size)) for j, seg in enumerate(self.segments)]
@@ -438,7 +438,7 @@ def _plan(cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], mar
         if not s.image:
             o = ordered[s.name]
             small[s.name] = (o.stamps, np.asarray(series[s.name].values, dtype=np.float64)[o.order])
-            values[s.name] = take(small[s.name][1], selections[s.name])
+            values[s.name] = take_at(*small[s.name], grid, selections[s.name], s.source.policy)
     # Cut into episodes: stale frames are dropped (and, with split, end an episode); markers split too.
     keep = ~(stale_any | silent_cut)
     cut = np.zeros(grid.size, dtype=bool)

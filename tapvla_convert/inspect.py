@@ -574,7 +574,7 @@ def scaffold_config(reports: InspectReport | Sequence[InspectReport]) -> dict[st
         if any(not _is_finger(j) for j in finger_topic.details["names"]):
             width["names"] = finger_joints
         width.update(reduce="sum" if len(finger_joints) > 1 else "first", stamp=_stamp(finger_topic),
-                     policy="interpolate", tolerance_s=_tolerance(finger_topic, 0.1))
+                     policy="corners", tolerance_s=_tolerance(finger_topic, 0.1))
         if len(finger_joints) == 1:
             width["scale"] = 2.0  # one finger's travel is half the opening
         gripper["width"] = width

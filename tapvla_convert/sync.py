@@ -9,6 +9,12 @@ frame times never drift). Per stream, a policy takes the value at each grid time
   commands: never interpolated); stale when it is older than the tolerance.
 * ``interpolate``: linear between the messages either side; stale when either side is
   further than the tolerance (or missing).
+* ``corners``: as ``interpolate``, except where the stream starts or stops moving between
+  the two messages: a gripper runs at a constant speed between stops, and a straight line
+  across the corner misses it by up to speed x period / 4 (0.6 mm per finger for a Franka
+  hand at 0.15 m/s and 30 Hz). There the straight runs on either side (each through two
+  messages) are extended and the value follows them to where they meet; clamped to the two
+  messages' range, so it is never further from them than ``interpolate``.
 
 All functions are pure and work on sorted int64 stamp arrays.
 """
@@ -21,7 +27,7 @@ import numpy as np
 
 from .errors import RecordingError
 
-POLICIES = ("nearest", "hold", "interpolate")
+POLICIES = ("nearest", "hold", "interpolate", "corners")
 
 
 def frame_grid(t0_ns: int, t_end_ns: int, fps: int) -> np.ndarray:
@@ -87,7 +93,7 @@ def select(stamps: np.ndarray, grid: np.ndarray, policy: str, tolerance_ns: int)
         use_after = d_after < d_before
         idx = np.where(use_after, nxt, before)
         return Selection(idx, np.minimum(d_before, d_after) > tolerance_ns)
-    if policy == "interpolate":
+    if policy in ("interpolate", "corners"):
         exact = has_before & (s[before] == g)
         hi = np.clip(after, 0, s.size - 1)
         lo = before
@@ -109,6 +115,32 @@ def take(values: np.ndarray, sel: Selection) -> np.ndarray:
         return v[sel.index]
     w = sel.weight.reshape((-1,) + (1,) * (v.ndim - 1))
     return v[sel.index] * (1.0 - w) + v[sel.index_hi] * w
+
+
+def take_at(stamps: np.ndarray, values: np.ndarray, grid: np.ndarray, sel: Selection, policy: str) -> np.ndarray:
+    """:func:`take`, with the ``corners`` rule where ``policy`` asks for it (1-D or 2-D values)."""
+    linear = take(values, sel)
+    if policy != "corners" or sel.index_hi is None:
+        return linear
+    s = np.asarray(stamps, dtype=np.float64)
+    v = np.asarray(values, dtype=np.float64)
+    flat = v.reshape(v.shape[0], -1)
+    lo, hi = sel.index, sel.index_hi
+    n = s.size
+    ok = (hi > lo) & (lo >= 1) & (hi + 1 < n)
+    a, b = np.clip(lo - 1, 0, n - 1), np.clip(hi + 1, 0, n - 1)
+    g = np.asarray(grid, dtype=np.float64)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k_prev = (flat[lo] - flat[a]) / (s[lo] - s[a])[:, None]  # slope of the run before
+        k_next = (flat[b] - flat[hi]) / (s[b] - s[hi])[:, None]  # and after
+        t_meet = (flat[hi] - flat[lo] + k_prev * s[lo, None] - k_next * s[hi, None]) / (k_prev - k_next)
+        before = flat[lo] + k_prev * (g - s[lo, None])
+        after = flat[hi] + k_next * (g - s[hi, None])
+    corner = ok[:, None] & np.isfinite(t_meet) & (t_meet > s[lo, None]) & (t_meet < s[hi, None])
+    value = np.where(g <= t_meet, before, after)
+    value = np.clip(value, np.minimum(flat[lo], flat[hi]), np.maximum(flat[lo], flat[hi]))
+    out = np.where(corner, value, linear.reshape(linear.shape[0], -1))
+    return out.reshape(linear.shape)
 
 
 def stale_runs(stale: np.ndarray) -> list[tuple[int, int]]:

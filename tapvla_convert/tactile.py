@@ -15,8 +15,8 @@ online (robot) paths so that both give the same numbers for the same inputs:
 
 Flow methods (``FlowParams.method``): ``farneback`` (the paper's; OpenCV
 ``calcOpticalFlowFarneback`` with the configured parameters, at ``FlowParams.scale`` of the
-image size), ``farneback_half`` (the same at half resolution) and ``dis`` (OpenCV's DIS flow,
-preset ``FlowParams.dis_preset``). ``bench/flow_study.py`` measures them; the results and the
+image size, a quarter by default), ``farneback_half`` (the same at half resolution) and
+``dis`` (OpenCV's DIS flow, preset ``FlowParams.dis_preset``, full resolution by default). ``bench/flow_study.py`` measures them; the results and the
 choice of the default are in ``docs/flow_parameters.md``.
 
 :func:`detect_markers` and :func:`track_markers` are not part of the method: they are the
@@ -84,11 +84,18 @@ def to_gray(image: np.ndarray, channel_order: str = "rgb") -> np.ndarray:
 # --------------------------------------------------------------------------- shear field
 
 
+DEFAULT_SCALES = {"farneback": 0.25, "farneback_half": 0.5, "dis": 1.0}
+
+
 def flow_scale(flow: FlowParams) -> float:
-    """The image scale the flow is computed at: 0.5 for ``farneback_half``, else ``flow.scale``."""
+    """The image scale the flow is computed at: 0.5 for ``farneback_half``, else ``flow.scale``
+    (``None``: the method's default, :data:`DEFAULT_SCALES`)."""
     if flow.method not in METHODS:
         raise ConfigError(f"flow method must be one of {METHODS}, got {flow.method!r}")
-    scale = 0.5 if flow.method == "farneback_half" else float(flow.scale)
+    if flow.method == "farneback_half" or flow.scale is None:
+        scale = DEFAULT_SCALES[flow.method]
+    else:
+        scale = float(flow.scale)
     if not 0.0 < scale <= 1.0:
         raise ConfigError(f"flow scale must be in (0, 1], got {scale}")
     return scale
@@ -130,9 +137,9 @@ def shear_field(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowParam
     """Dense displacement ``(H, W, 2)`` float32 in pixels, (du, dv), from ``base_gray`` to ``current_gray``.
 
     At ``scale < 1`` both images are reduced (``INTER_AREA``) to ``round(scale * size)``, the
-    flow is computed there (``winsize`` is in pixels of that scale), upsampled bilinearly to
-    the full size and its vectors multiplied by the size ratio per axis (``1 / scale`` when
-    the size divides). Identical images give exactly zero (Farneback itself returns up to
+    flow is computed there (``winsize`` is in pixels of that scale), its vectors multiplied by
+    the size ratio per axis (``1 / scale`` when the size divides) and upsampled bilinearly to
+    the full size. Identical images give exactly zero (Farneback itself returns up to
     ~0.1 px on two copies of one noisy image). Deterministic: same inputs, same bytes.
     """
     base, current = _check_pair(base_gray, current_gray)
@@ -146,9 +153,10 @@ def shear_field(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowParam
     small = _flow_at_scale(
         cv2.resize(base, (ws, hs), interpolation=cv2.INTER_AREA), cv2.resize(current, (ws, hs), interpolation=cv2.INTER_AREA), flow
     )
-    field = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-    field *= np.array([w / ws, h / hs], dtype=np.float32)
-    return field
+    # Scale the vectors on the small field: numpy broadcasting over a last axis of 2 is slow on the full one.
+    small[..., 0] *= np.float32(w / ws)
+    small[..., 1] *= np.float32(h / hs)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def pooled_shear(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowParams, rows: int, cols: int) -> np.ndarray:

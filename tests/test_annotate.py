@@ -58,8 +58,9 @@ def _carry(gt: GroundTruth, t_ns: np.ndarray) -> np.ndarray:
 def test_start_points_land_on_the_true_pixels_in_every_view(annotated: tuple[Path, dict[str, Path]]) -> None:
     """Drawn start points vs the pixel where the synthetic rig put each grid point (OpenCV projection of the
     true pose at the image's stamp). The pipeline only knows the recorded streams: joints at 100 Hz and the
-    gripper width at 30 Hz, so while the fingers move (0.15 m/s) the interpolated width is up to ~0.6 mm
-    off per finger, about 1.2 px in the close wrist view; with the gripper still every view is within 1 px."""
+    gripper width at 30 Hz. While the fingers move (0.15 m/s) a straight line between width messages would
+    cut the starts and stops by up to ~0.6 mm per finger, about 1.2 px in the close wrist view; the width's
+    `corners` policy puts them where the straight runs meet, so every view is within 1 px in every frame."""
     ws_root, recs = annotated
     ws = Workspace.open(ws_root)
     cfg = load_rig(ws.rig_path())
@@ -91,7 +92,7 @@ def test_start_points_land_on_the_true_pixels_in_every_view(annotated: tuple[Pat
     print("max start-point error per view (px), gripper still:", {k: round(v, 3) for k, v in still.items()})
     print("max start-point error per view (px), fingers moving:", {k: round(v, 3) for k, v in moving.items()})
     assert max(still.values()) <= 1.0
-    assert max(moving.values()) <= 2.0
+    assert max(moving.values()) <= 1.0
 
 
 def test_projection_of_the_true_state_is_exact(annotated: tuple[Path, dict[str, Path]]) -> None:

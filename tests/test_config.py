@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tapvla_convert.config import RigConfig, format_path, load_rig, load_rig_dict, rig_schema
+from tapvla_convert.config import FlowParams, RigConfig, format_path, load_rig, load_rig_dict, rig_schema
 from tapvla_convert.errors import CalibrationError, ConfigError, RecordingError
 from tapvla_convert.geometry.calibration_io import (
     intrinsics_from_camera_info_msg,
@@ -125,7 +125,8 @@ def test_example_config_loads_with_its_values() -> None:
     assert isinstance(plane, SensorPlane) and (plane.width_px, plane.height_px, plane.m_per_px) == (320, 240, 5.8e-5)
     assert (plane.u_axis, plane.v_axis, left_gel.grid_rows, left_gel.grid_cols) == ("+x", "-y", 6, 8)
     assert np.allclose(left_gel.T_link_sensor[:3, :3], quat_to_matrix([H, 0.0, 0.0, H]))
-    assert left_gel.flow.method == "farneback_half" and left_gel.flow.winsize == 15 and left_gel.flow.poly_n == 5
+    assert left_gel.flow.method == "farneback" and left_gel.flow.scale == 0.25 and left_gel.flow.winsize == 7
+    assert left_gel.flow.poly_n == 5
 
     assert (rig.action.joints, rig.action.gripper) == ("delta_next", "command")
     assert (rig.sync.stale_policy, rig.sync.start) == ("drop", "all_streams")
@@ -159,7 +160,8 @@ def test_defaults_fill_in_when_sections_are_left_out(tmp_path: Path, rig_dict: d
     rig = load_mutated(tmp_path, rig_dict, strip)
     assert rig.action.gripper == "command" and rig.sync.stale_policy == "drop" and rig.annotation.colormap == "turbo"
     sensor = rig.tactile[0]
-    assert (sensor.u_axis, sensor.v_axis, sensor.grid_rows, sensor.grid_cols, sensor.flow.winsize) == ("+x", "-y", 6, 8, 31)
+    assert (sensor.u_axis, sensor.v_axis, sensor.grid_rows, sensor.grid_cols, sensor.flow.winsize) == ("+x", "-y", 6, 8, 7)
+    assert sensor.flow == FlowParams()  # the schema's defaults are the dataclass's: the measured choice
     assert (sensor.stream.stamp, sensor.stream.policy, sensor.stream.tolerance_s) == ("header", "nearest", 0.05)
     assert rig.gripper.command is not None and rig.gripper.command.policy == "hold" and rig.gripper.command.tolerance_s == 1.0
 
@@ -210,7 +212,7 @@ MISTAKES: list[tuple[str, Callable[[dict[str, Any]], None], list[str]]] = [
     ("wrong type", _set(("cameras", 1, "intrinsics"), INLINE_BAD_FX), ["cameras[1].intrinsics.fx: expected a number, got 'abc'"]),
     ("missing required key", _del(("robot", "base_frame")), ["robot: missing required key 'base_frame'"]),
     ("unknown key", _set(("cameras", 0, "tolerence_s"), 0.1), ["cameras[0]: unknown key 'tolerence_s'; did you mean 'tolerance_s'?"]),
-    ("bad enum", _set(("joint_state", "policy"), "linear"), ["joint_state.policy: expected one of 'interpolate', 'hold', 'nearest'; got 'linear'"]),
+    ("bad enum", _set(("joint_state", "policy"), "linear"), ["joint_state.policy: expected one of 'interpolate', 'corners', 'hold', 'nearest'; got 'linear'"]),
     ("above range", _set(("annotation", "percentile"), 150), ["annotation.percentile: expected a number <= 100, got 150"]),
     ("below range", _set(("annotation", "clip_factor"), 0.5), ["annotation.clip_factor: expected a number >= 1, got 0.5"]),
     ("empty cameras", _set(("cameras",), []), ["cameras: expected at least 1 item, got none"]),

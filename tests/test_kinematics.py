@@ -71,6 +71,23 @@ def test_single_configuration_and_all_links(kin: RobotKinematics) -> None:
     np.testing.assert_allclose(out["panda_link0"][0], np.eye(4), atol=1e-15)
 
 
+def test_numpy_fk_equals_pytorch_kinematics_and_does_not_depend_on_the_batch(kin: RobotKinematics) -> None:
+    """FK is evaluated in numpy on the chain's tree: the same poses as pytorch-kinematics' torch FK of
+    that chain (revolute arm, prismatic fingers, the mimic finger), and a frame alone gives the very
+    bytes it gives in a batch (offline annotate batches, the online annotator does one frame)."""
+    import torch
+
+    q, width = franka_dh.random_configs(400, seed=3)
+    ours = kin.fk(q, width)
+    chain = kin._model.chain
+    with torch.inference_mode():
+        ref = chain.forward_kinematics_tensor(torch.from_numpy(kin._joint_vector(q, width))).numpy()
+    assert max(float(np.abs(ours[n] - ref[chain.frame_to_idx[n]]).max()) for n in ours) < 1e-12
+    for i in (0, 17, 399):
+        one = kin.fk(q[i:i + 1], width[i:i + 1])
+        assert all(one[n][0].tobytes() == ours[n][i].tobytes() for n in ours)
+
+
 def test_without_width_leaves_out_finger_frames(kin: RobotKinematics) -> None:
     out = kin.fk(np.zeros((3, 7)))
     assert "panda_hand_tcp" in out and "left_gelsight" not in out

@@ -1,4 +1,4 @@
-"""Synchronisation onto the frame grid: exact grid times, the three policies, tolerances, runs."""
+"""Synchronisation onto the frame grid: exact grid times, the four policies, tolerances, runs."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tapvla_convert.errors import RecordingError
-from tapvla_convert.sync import common_span, frame_grid, select, stale_runs, take
+from tapvla_convert.sync import common_span, frame_grid, select, stale_runs, take, take_at
 
 MS = 1_000_000
 
@@ -78,6 +78,37 @@ def test_take_recovers_a_smooth_signal_within_tolerance() -> None:
     got = take(signal(stamps), select(stamps, grid, "interpolate", 20 * MS))
     # Linear interpolation error <= h^2/8 * max|f''| with h = 11 ms, |f''| <= 4.
     assert np.abs(got - signal(grid)).max() <= (0.011**2) / 8 * 4 + 1e-12
+
+
+def _gripper_width(t_s: np.ndarray) -> np.ndarray:
+    """Open, then closing at 0.15 m/s from 1.013 s until it stops on an object 43 mm wide at 1.26 s, opening at 2.2 s."""
+    closing = np.maximum(0.08 - 0.15 * (t_s - 1.013), 0.08 - 0.15 * 0.247)
+    opening = np.minimum(0.08 - 0.15 * 0.247 + 0.15 * (t_s - 2.2), 0.08)
+    return np.where(t_s < 1.013, 0.08, np.where(t_s < 2.2, closing, opening))
+
+
+def test_corners_puts_a_grippers_starts_and_stops_where_its_straight_runs_meet() -> None:
+    stamps = np.cumsum(np.full(100, 33_333_333))  # 30 Hz joint states
+    grid = np.arange(0.1, 3.0, 0.001) * 1e9
+    grid = grid.astype(np.int64)
+    values = _gripper_width(stamps / 1e9)
+    sel = select(stamps, grid, "corners", 100 * MS)
+    linear, corners = take(values, sel), take_at(stamps, values, grid, sel, "corners")
+    truth = _gripper_width(grid / 1e9)
+    # Linear interpolation cuts each corner by up to speed x period / 4 = 1.25 mm of width.
+    assert 1.0e-3 < np.abs(linear - truth).max() <= 0.15 * (1 / 30) / 4 + 1e-9
+    assert np.abs(corners - truth).max() < 1e-9
+    # Elsewhere it is the straight line; the plain policy and 2-D values take the same path.
+    assert np.array_equal(take_at(stamps, values, grid, sel, "interpolate"), linear)
+    both = take_at(stamps, np.stack([values, 2 * values], 1), grid, sel, "corners")
+    assert np.allclose(both, np.stack([corners, 2 * corners], 1), atol=1e-12)
+    # On a noisy or smooth signal it stays within the two messages' range, as the line does.
+    rng = np.random.default_rng(1)
+    noisy = values + rng.normal(0.0, 5e-5, values.size)
+    got = take_at(stamps, noisy, grid, sel, "corners")
+    lo, hi = noisy[sel.index], noisy[sel.index_hi]
+    assert np.all((got >= np.minimum(lo, hi) - 1e-15) & (got <= np.maximum(lo, hi) + 1e-15))
+    assert np.abs(got - truth).max() < np.abs(take(noisy, sel) - truth).max()
 
 
 def test_unknown_policy_and_unsorted_stamps() -> None:

@@ -61,6 +61,7 @@ def pooled_epe(load: Loads, flow: FlowParams, seeds: tuple[int, ...] = (1, 2)) -
     return np.concatenate(errs)
 
 
+HALF = FlowParams(method="farneback_half", scale=0.5, winsize=15)
 SHEAR = ContactLoad(shear_m=(px(3.0), px(-2.0)))
 TWIST = ContactLoad(twist_rad=0.08)
 COMBINED = ContactLoad(shear_m=(px(3.0), px(1.5)), twist_rad=0.05, squeeze=0.02)
@@ -72,17 +73,21 @@ OFF_CENTRE = ContactLoad(centre_m=(0.004, -0.003), radius_m=0.003, shear_m=(px(-
 
 @pytest.mark.parametrize("name, load", [("shear", SHEAR), ("twist", TWIST), ("combined", COMBINED), ("off-centre", OFF_CENTRE)])
 def test_default_flow_recovers_the_pooled_ground_truth(name: str, load: ContactLoad) -> None:
-    epe = pooled_epe(load, FlowParams())
-    print(f"{name}: pooled EPE mean {epe.mean():.3f} px, p95 {np.percentile(epe, 95):.3f} px")
-    assert epe.mean() < 0.1
-    assert np.percentile(epe, 95) < 0.4
+    """The default (quarter resolution, for the online budget) within 0.15 px on these strong loads (a
+    0.08 rad twist is the worst, ~0.12); half resolution, the more accurate option, within 0.1 px."""
+    for label, flow, bound in (("default", FlowParams(), 0.15), ("farneback_half w15", HALF, 0.1)):
+        epe = pooled_epe(load, flow)
+        print(f"{name}, {label}: pooled EPE mean {epe.mean():.3f} px, p95 {np.percentile(epe, 95):.3f} px")
+        assert epe.mean() < bound
+        assert np.percentile(epe, 95) < 0.4
 
 
 def test_no_load_gives_almost_no_shear() -> None:
     base, current, truth = gel_pair((), 3)
     assert np.all(truth == 0.0)
-    pooled = pooled_shear(base, current, FlowParams(), ROWS, COLS)  # only the sensor noise differs
-    assert np.abs(pooled).max() < 0.05
+    # Only the sensor noise differs: the default's quarter-size images leave up to ~0.1 px of it, half size half that.
+    assert np.abs(pooled_shear(base, current, FlowParams(), ROWS, COLS)).max() < 0.12
+    assert np.abs(pooled_shear(base, current, HALF, ROWS, COLS)).max() < 0.05
     # The very same image is exactly zero (Farneback alone returns up to ~0.1 px there).
     assert not np.any(shear_field(base, base.copy(), FlowParams()))
 
@@ -107,7 +112,7 @@ def test_direction_convention_u_columns_v_rows_positive_right_down(flow: FlowPar
 
 
 def test_half_resolution_and_dis_run_and_are_reasonably_accurate() -> None:
-    half = FlowParams(method="farneback_half", scale=0.5, winsize=15, poly_n=5, poly_sigma=1.1)
+    half = HALF
     dis = FlowParams(method="dis", dis_preset="medium")
     for name, flow, bound in (("farneback_half w15", half, 0.1), ("dis medium", dis, 0.35), ("dis ultrafast", replace(dis, dis_preset="ultrafast"), 0.35)):
         for load in (SHEAR, COMBINED):
@@ -367,7 +372,11 @@ def test_shear_estimator_is_deterministic_and_checks_the_image_size() -> None:
 
 
 @pytest.mark.skipif(not REAL_AVI.exists(), reason=f"real GelSight Mini recording not found at {REAL_AVI}")
-def test_default_flow_agrees_with_tracked_markers_on_the_real_video() -> None:
+@pytest.mark.parametrize("label, flow, point_bounds", [("default", FlowParams(), (0.35, 0.9)), ("farneback_half w15", HALF, (0.25, 0.7))])
+def test_default_flow_agrees_with_tracked_markers_on_the_real_video(label: str, flow: FlowParams,
+                                                                   point_bounds: tuple[float, float]) -> None:
+    """At quarter resolution a marker is ~1.5 px wide, so the flow at the markers is about half as close as at
+    half resolution; the pooled cells (what is drawn) agree as well or better."""
     cap = cv2.VideoCapture(str(REAL_AVI))
     frames = []
     while True:
@@ -383,7 +392,6 @@ def test_default_flow_agrees_with_tracked_markers_on_the_real_video() -> None:
     assert valid[-1].sum() >= 0.7 * len(rest)
     re, ce = pool_cells(H, ROWS), pool_cells(W, COLS)
     cell = (np.searchsorted(re, rest[:, 1] + 0.5, side="right") - 1) * COLS + np.searchsorted(ce, rest[:, 0] + 0.5, side="right") - 1
-    flow = FlowParams()
     point_err, cell_err, cell_disp = [], [], []
     for t in range(64, len(frames), 4):  # contact frames
         field = shear_field(frames[0], frames[t], flow)
@@ -403,5 +411,5 @@ def test_default_flow_agrees_with_tracked_markers_on_the_real_video() -> None:
         f"p95 {np.percentile(ce_, 95):.3f} px (cells move {cd.mean():.2f} px on average; relative error {rel:.3f})"
     )
     assert cd.max() > 10.0  # the video really moves the gel
-    assert pe.mean() < 0.25 and np.percentile(pe, 95) < 0.7
+    assert pe.mean() < point_bounds[0] and np.percentile(pe, 95) < point_bounds[1]
     assert ce_.mean() < 1.0 and np.percentile(ce_, 95) < 2.5 and rel < 0.2

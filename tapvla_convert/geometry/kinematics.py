@@ -2,7 +2,11 @@
 
 The URDF is parsed with yourdfpy and turned into a pytorch-kinematics chain whose fixed
 offsets are built in float64 from the parsed 4x4 origins: pytorch-kinematics' own URDF
-reader turns every origin into float32 first, which costs ~1e-7 m / rad per joint.
+reader turns every origin into float32 first, which costs ~1e-7 m / rad per joint. The chain
+gives the frame and DOF order; FK itself is evaluated in numpy on the same tree
+(:class:`_Tree`), within 4e-16 of pytorch-kinematics' torch FK and faster both batched
+(1.5x) and for the online annotator's one configuration per step (~4x: torch's per-operation
+overhead), with results that do not depend on the batch (``bench/bench_fk.py``).
 
 pytorch-kinematics ignores ``<mimic>``: a mimicking joint is just another DOF of the
 chain, so its value is filled in here from the joint it follows.
@@ -32,6 +36,78 @@ _PK_TYPE = {"revolute": "revolute", "continuous": "revolute", "prismatic": "pris
 
 
 @dataclass(frozen=True)
+class _Tree:
+    """The kinematic tree as arrays, frames in the chain's order (parents before children).
+
+    FK is evaluated on these with numpy, not with pytorch-kinematics' torch ops: one online
+    frame would pay torch's per-operation overhead (~1 ms a call); the numpy evaluation is
+    element-wise per frame plus per-matrix products, so a batch and a single frame give the
+    same numbers.
+    """
+
+    origin: np.ndarray  # (F, 4, 4) each frame's joint origin in its parent (identity at the root)
+    axis: np.ndarray  # (F, 3) joint axis in the joint frame (unit; zeros for fixed joints)
+    kind: np.ndarray  # (F,) 0 fixed, 1 revolute, 2 prismatic
+    dof: np.ndarray  # (F,) column of the joint vector that drives the frame (0 for fixed ones)
+    depths: tuple[tuple[np.ndarray, np.ndarray], ...]  # (frames, their parents) per depth >= 1
+
+
+def _tree(urdf: yourdfpy.URDF, chain: Chain, dof_names: tuple[str, ...]) -> _Tree:
+    names = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
+    index = {name: i for i, name in enumerate(names)}
+    joint_of = {j.child: j for j in urdf.robot.joints}
+    n = len(names)
+    origin = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    axis, kind, dof = np.zeros((n, 3)), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    parent, depth = np.full(n, -1), np.zeros(n, dtype=np.int64)
+    for i, name in enumerate(names):
+        joint = joint_of.get(name)
+        if joint is None:
+            continue  # the root
+        parent[i] = index[joint.parent]
+        depth[i] = depth[parent[i]] + 1  # parents come first in the chain's breadth-first order
+        if joint.origin is not None:
+            origin[i] = np.asarray(joint.origin, dtype=np.float64)
+        if joint.type in _MOVABLE:
+            a = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
+            axis[i] = a / np.linalg.norm(a)
+            kind[i] = 2 if joint.type == "prismatic" else 1
+            dof[i] = dof_names.index(joint.name)
+    depths = tuple((np.flatnonzero(depth == d), parent[depth == d]) for d in range(1, int(depth.max(initial=0)) + 1))
+    return _Tree(origin, axis, kind, dof, depths)
+
+
+def _tree_fk(tree: _Tree, th: np.ndarray) -> np.ndarray:
+    """``(F, N, 4, 4)`` pose of every frame in the root frame for joint vectors ``th`` ``(N, n_dof)``."""
+    n = th.shape[0]
+    v = th[:, tree.dof] * (tree.kind > 0)  # (N, F): angle or travel of each frame's joint
+    c, s = np.cos(v), np.sin(v)
+    k = 1.0 - c
+    x, y, z = tree.axis[:, 0], tree.axis[:, 1], tree.axis[:, 2]
+    rev = (tree.kind == 1)[None, :]
+    motion = np.zeros((n, tree.kind.size, 4, 4))
+    # Rotation about the axis (Rodrigues) for revolute joints, identity otherwise.
+    motion[..., 0, 0] = np.where(rev, c + x * x * k, 1.0)
+    motion[..., 0, 1] = np.where(rev, x * y * k - z * s, 0.0)
+    motion[..., 0, 2] = np.where(rev, x * z * k + y * s, 0.0)
+    motion[..., 1, 0] = np.where(rev, y * x * k + z * s, 0.0)
+    motion[..., 1, 1] = np.where(rev, c + y * y * k, 1.0)
+    motion[..., 1, 2] = np.where(rev, y * z * k - x * s, 0.0)
+    motion[..., 2, 0] = np.where(rev, z * x * k - y * s, 0.0)
+    motion[..., 2, 1] = np.where(rev, z * y * k + x * s, 0.0)
+    motion[..., 2, 2] = np.where(rev, c + z * z * k, 1.0)
+    motion[..., 3, 3] = 1.0
+    pris = (tree.kind == 2)[None, :]
+    motion[..., :3, 3] = np.where(pris[..., None], tree.axis[None] * v[..., None], 0.0)
+    local = tree.origin[None] @ motion  # (N, F, 4, 4)
+    world = np.empty_like(local)
+    world[:, 0] = local[:, 0]
+    for frames, parents in tree.depths:
+        world[:, frames] = world[:, parents] @ local[:, frames]
+    return world.transpose(1, 0, 2, 3)
+
+
+@dataclass(frozen=True)
 class _Model:
     """What one URDF file gives: the parsed model, its root link and the float64 chain."""
 
@@ -39,6 +115,7 @@ class _Model:
     root: str
     chain: Chain
     dof_names: tuple[str, ...]  # the chain's DOF order (chain.get_joint_parameter_names())
+    tree: _Tree  # the same tree as numpy arrays: what fk() evaluates
 
 
 def _names(items: Sequence[str]) -> str:
@@ -128,7 +205,8 @@ def _load_model(path: str, mtime_ns: int, size: int) -> _Model:
     urdf = _parse_urdf(file)
     root = _root_link(urdf, file)
     chain = _build_chain(urdf, root, file)
-    return _Model(urdf, root, chain, tuple(chain.get_joint_parameter_names()))
+    dof_names = tuple(chain.get_joint_parameter_names())
+    return _Model(urdf, root, chain, dof_names, _tree(urdf, chain, dof_names))
 
 
 def _model_for(path: Path) -> _Model:
@@ -164,7 +242,7 @@ class RobotKinematics:
         self._per_width = float(finger_joint_per_width)
         self._check_names()
         dof = self._model.dof_names
-        self._arm_idx = torch.tensor([dof.index(j) for j in self._arm_joints], dtype=torch.long)
+        self._arm_idx = np.array([dof.index(j) for j in self._arm_joints], dtype=np.int64)
         self._mimics = self._mimic_table()
         self._finger_links = frozenset(self._links_moved_by(self._finger_dofs()))
 
@@ -269,12 +347,12 @@ class RobotKinematics:
         return out
 
     # -------------------------------------------------------------------- FK
-    def _joint_vector(self, q: np.ndarray, width: np.ndarray | None) -> torch.Tensor:
+    def _joint_vector(self, q: np.ndarray, width: np.ndarray | None) -> np.ndarray:
         """(N, n_dof) chain input from arm values, width and the mimic rules."""
-        th = torch.zeros((q.shape[0], len(self._model.dof_names)), dtype=_DTYPE)
-        th[:, self._arm_idx] = torch.from_numpy(q)
+        th = np.zeros((q.shape[0], len(self._model.dof_names)))
+        th[:, self._arm_idx] = q
         if width is not None and self._finger is not None:
-            th[:, self._model.dof_names.index(self._finger)] = torch.from_numpy(width * self._per_width)
+            th[:, self._model.dof_names.index(self._finger)] = width * self._per_width
         for follower, master, mult, off in self._mimics:
             th[:, follower] = th[:, master] * mult + off
         return th
@@ -319,21 +397,17 @@ class RobotKinematics:
         names = self._requested(links, width is not None)
 
         chain = self._model.chain
-        with torch.inference_mode():
-            # One call for all N: (num_frames, N, 4, 4) in the root link's frame.
-            T = chain.forward_kinematics_tensor(self._joint_vector(np.ascontiguousarray(q), width))
-            idx = torch.tensor([chain.frame_to_idx[n] for n in names], dtype=torch.long)
-            out = T[idx]
-            if self._base != self._model.root:
-                out = _rigid_inverse(T[chain.frame_to_idx[self._base]]) @ out
-        arr = out.numpy()
-        return {name: arr[i] for i, name in enumerate(names)}
+        T = _tree_fk(self._model.tree, self._joint_vector(np.ascontiguousarray(q), width))
+        out = T[[chain.frame_to_idx[n] for n in names]]
+        if self._base != self._model.root:
+            out = _rigid_inverse(T[chain.frame_to_idx[self._base]])[None] @ out
+        return {name: out[i] for i, name in enumerate(names)}
 
 
-def _rigid_inverse(T: torch.Tensor) -> torch.Tensor:
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
     """Inverse of rigid transforms (..., 4, 4) without a general matrix inverse."""
-    R_t = T[..., :3, :3].transpose(-1, -2)
-    inv = torch.zeros_like(T)
+    R_t = np.swapaxes(T[..., :3, :3], -1, -2)
+    inv = np.zeros_like(T)
     inv[..., :3, :3] = R_t
     inv[..., :3, 3] = -(R_t @ T[..., :3, 3:4])[..., 0]
     inv[..., 3, 3] = 1.0

@@ -46,6 +46,15 @@ def decompress(compression: str, data: bytes, size: int | None) -> bytes:
 
 
 def _zstd(data: bytes, limit: int) -> bytes:
+    # Fast path: one frame whose header declares a size within the limit, decompressed in one call
+    # (the streaming reader below costs ~60 % more). Several frames, no declared size, a size over
+    # the limit or damage: the streaming reader, which bounds the output and names the fault.
+    try:
+        declared = zstandard.frame_content_size(data)
+        if 0 <= declared <= limit:
+            return zstandard.ZstdDecompressor().decompress(data, allow_extra_data=False)
+    except zstandard.ZstdError:
+        pass
     out = bytearray()
     try:
         with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data), read_across_frames=True) as reader:
