@@ -117,8 +117,9 @@ def parse_record(body: memoryview, offset: int, kind: type) -> object:
     return record
 
 
-def chunk_records(body: memoryview, offset: int) -> Iterator[tuple[int, int, memoryview]]:
-    """The records inside a chunk record's ``body`` (CRC checked); offsets are within the chunk."""
+def chunk_records(body: memoryview, offset: int, check_crc: bool = True) -> Iterator[tuple[int, int, memoryview]]:
+    """The records inside a chunk record's ``body`` (CRC checked unless ``check_crc`` is False: a chunk
+    already verified in this open file); offsets are within the chunk."""
     if len(body) < _CHUNK_HEAD.size:
         raise McapDamage(offset, "chunk header is cut off")
     _, _, size, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
@@ -135,10 +136,10 @@ def chunk_records(body: memoryview, offset: int) -> Iterator[tuple[int, int, mem
     if pos + dlen > len(body):
         raise McapDamage(offset, f"chunk declares {dlen:,} bytes of records, only {len(body) - pos:,} follow")
     try:
-        data = decompress(compression, bytes(body[pos : pos + dlen]), size)
+        data = decompress(compression, body[pos : pos + dlen], size)
     except ValueError as exc:
         raise McapDamage(offset, f"chunk ({compression or 'uncompressed'}) {exc}") from None
-    if crc and zlib.crc32(data) != crc:
+    if check_crc and crc and zlib.crc32(data) != crc:
         raise McapDamage(offset, f"chunk's CRC does not match its data (stored {crc:#010x}, computed {zlib.crc32(data):#010x})")
     try:
         yield from records(data)
@@ -265,17 +266,21 @@ def _register(out: Scan, record: object) -> None:
         out.channels.setdefault(record.id, record)
 
 
-def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int]) -> list[Message]:
-    """The messages of ``channels`` in one span, in file order."""
+def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int], verified: set[int] | None = None) -> list[Message]:
+    """The messages of ``channels`` in one span, in file order. ``verified``: offsets of chunks whose
+    CRC already matched in this open file (a second pass need not check it again); updated."""
     data = read_at(f, size, span.offset, span.end - span.offset)
     out: list[Message] = []
     if span.chunk:
         (_, opcode, body), = records(data, span.offset)
         if opcode != Opcode.CHUNK:
             raise McapDamage(span.offset, f"expected a chunk record, found {_name(opcode)}")
-        for _, op, rec in chunk_records(body, span.offset):
+        check = verified is None or span.offset not in verified
+        for _, op, rec in chunk_records(body, span.offset, check):
             if op == Opcode.MESSAGE and len(rec) >= 2 and struct.unpack_from("<H", rec, 0)[0] in channels:
                 out.append(parse_message(rec, span.offset))
+        if verified is not None:
+            verified.add(span.offset)
         return out
     for off, op, rec in records(data, span.offset):
         if op == Opcode.MESSAGE and len(rec) >= 2 and struct.unpack_from("<H", rec, 0)[0] in channels:
@@ -283,7 +288,8 @@ def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int]) -> lis
     return out
 
 
-def merged(f: BinaryIO, size: int, spans: Sequence[Span], channels: set[int]) -> Iterator[tuple[Span, Message]]:
+def merged(f: BinaryIO, size: int, spans: Sequence[Span], channels: set[int],
+           verified: set[int] | None = None) -> Iterator[tuple[Span, Message]]:
     """Messages of ``channels`` over all spans in log-time order (ties: file order).
 
     A span is opened only when no message still queued is earlier than its first one, so at
@@ -294,7 +300,7 @@ def merged(f: BinaryIO, size: int, spans: Sequence[Span], channels: set[int]) ->
     while queue:
         _, offset, index, item = heapq.heappop(queue)
         if isinstance(item, Span):
-            for i, m in enumerate(span_messages(f, size, item, channels)):
+            for i, m in enumerate(span_messages(f, size, item, channels, verified)):
                 heapq.heappush(queue, (m.log_time, offset, i, (item, m)))
         else:
             yield item  # type: ignore[misc]

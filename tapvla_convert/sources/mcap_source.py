@@ -94,6 +94,7 @@ class McapRecording(RecordingBase):
         self._range: tuple[int | None, int | None] = (None, None)
         self._spans: list[Span] = []
         self._found: Scan | None = None
+        self._verified: set[int] = set()  # chunks whose CRC matched once: a second pass skips the check
         self.summary: Summary | None = None
         try:
             self._stream = self.file.open("rb")
@@ -415,7 +416,7 @@ class McapRecording(RecordingBase):
         wanted = set(topics)
         ids = {cid for cid, c in self._channels.items() if c.topic in wanted}
         try:
-            for _, message in merged(self._stream, self._size, self._spans, ids):
+            for _, message in merged(self._stream, self._size, self._spans, ids, self._verified):
                 channel = self._channels.get(message.channel_id)
                 if channel is not None:
                     yield channel, message

@@ -21,7 +21,7 @@ MAX_CHUNK_BYTES = 1 << 30
 _PIECE = 1 << 20
 
 
-def decompress(compression: str, data: bytes, size: int | None) -> bytes:
+def decompress(compression: str, data: bytes | memoryview, size: int | None) -> bytes | memoryview:
     """``data`` decompressed with ``compression`` (``""``/``"none"``, ``zstd``, ``lz4``, ``bz2``).
 
     ``size``: the declared uncompressed size, which the result must have (``None``: unknown,
@@ -45,7 +45,7 @@ def decompress(compression: str, data: bytes, size: int | None) -> bytes:
     return out
 
 
-def _zstd(data: bytes, limit: int) -> bytes:
+def _zstd(data: bytes | memoryview, limit: int) -> bytes:
     # Fast path: one frame whose header declares a size within the limit, decompressed in one call
     # (the streaming reader below costs ~60 % more). Several frames, no declared size, a size over
     # the limit or damage: the streaming reader, which bounds the output and names the fault.
@@ -70,7 +70,7 @@ def _zstd(data: bytes, limit: int) -> bytes:
     return bytes(out)
 
 
-def _incremental(step: Callable[..., bytes], data: bytes, limit: int, name: str) -> bytes:
+def _incremental(step: Callable[..., bytes], data: bytes | memoryview, limit: int, name: str) -> bytes:
     """Decompress with a ``decompress(data, max_length)`` object, never past ``limit + 1`` bytes."""
     try:
         out = step(data, max_length=limit + 1)
