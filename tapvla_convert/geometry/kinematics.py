@@ -29,6 +29,7 @@ from pytorch_kinematics.frame import Frame, Joint, Link
 from pytorch_kinematics.transforms import Transform3d
 
 from ..errors import CalibrationError
+from .transforms import invert_transform
 
 _DTYPE = torch.float64
 _MOVABLE = ("revolute", "continuous", "prismatic")
@@ -400,18 +401,8 @@ class RobotKinematics:
         T = _tree_fk(self._model.tree, self._joint_vector(np.ascontiguousarray(q), width))
         out = T[[chain.frame_to_idx[n] for n in names]]
         if self._base != self._model.root:
-            out = _rigid_inverse(T[chain.frame_to_idx[self._base]])[None] @ out
+            out = invert_transform(T[chain.frame_to_idx[self._base]])[None] @ out
         return {name: out[i] for i, name in enumerate(names)}
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms (..., 4, 4) without a general matrix inverse."""
-    R_t = np.swapaxes(T[..., :3, :3], -1, -2)
-    inv = np.zeros_like(T)
-    inv[..., :3, :3] = R_t
-    inv[..., :3, 3] = -(R_t @ T[..., :3, 3:4])[..., 0]
-    inv[..., 3, 3] = 1.0
-    return inv
 
 
 def load_kinematics(
