@@ -6,11 +6,12 @@ and the online :class:`TactileAnnotator` both call:
 * :func:`lift_shear`: start points on the gel (cell centres, z = 0, sensor frame), end
   points ``start + alpha * [A s, 0]`` with ``A`` the image-axis -> sensor-axis map, after
   clipping ``|s|`` to ``clip``; the colour value is ``|s| / clip`` in [0, 1].
-* :func:`project_segments`: both ends through ``T_world_sensor`` and the camera
+* :func:`view_segments`: both ends through ``T_world_sensor`` and the camera
   (distortion included); segments with an end behind the camera are dropped, the rest
-  are clipped to the image (Liang-Barsky), those wholly outside dropped.
-* :func:`draw_segments`: anti-aliased lines (sub-pixel ends), thickness scaled to the
-  image, optional arrowheads, colours from a fixed colormap (never per frame).
+  are clipped to the image (Liang-Barsky, :func:`clip_to_image`), those wholly outside dropped.
+* :func:`draw_segments`: anti-aliased lines (sub-pixel ends; thick ones as filled bars),
+  thickness scaled to the image, optional arrowheads, colours from a fixed colormap (never
+  per frame).
 
 All arithmetic is element-wise, so a batch of frames gives the same numbers as each
 frame alone: offline and online annotations are byte-identical.
@@ -80,11 +81,6 @@ def lift_shear(sensor: TactileSensor, pooled_px: np.ndarray, scale: Scale) -> tu
     return start, end, value
 
 
-def _to_world(T_world_sensor: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
-    """Sensor-frame points ``(P, 3)`` or ``(N, P, 3)`` -> world x, y, z ``(N, P)`` each (element-wise: batch-invariant)."""
-    return _rotate_translate(T_world_sensor[:, None, :3, :3], T_world_sensor[:, None, :3, 3], pts)
-
-
 def _rotate_translate(R: np.ndarray, t: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
     """``R p + t`` per point, element-wise: ``R`` ``(N, P|1, 3, 3)``, ``t`` ``(N, P|1, 3)``, ``pts`` ``(N|1, P, 3)``."""
     return [R[..., i, 0] * pts[..., 0] + R[..., i, 1] * pts[..., 1] + R[..., i, 2] * pts[..., 2] + t[..., i] for i in range(3)]
@@ -95,24 +91,6 @@ def _world_to_camera(T_world_cam: np.ndarray, w: list[np.ndarray]) -> np.ndarray
     Rc, tc = T_world_cam[:, None, :3, :3], T_world_cam[:, None, :3, 3]
     d = [w[i] - tc[..., i] for i in range(3)]
     return np.stack([Rc[..., 0, i] * d[0] + Rc[..., 1, i] * d[1] + Rc[..., 2, i] * d[2] for i in range(3)], axis=-1)
-
-
-def _to_camera(T_world_cam: np.ndarray, T_world_sensor: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Sensor-frame points ``(N, P, 3)`` -> camera frame, with element-wise arithmetic (batch-invariant)."""
-    return _world_to_camera(T_world_cam, _to_world(T_world_sensor, pts))
-
-
-def project_segments(camera: MountedCamera, T_world_cam: np.ndarray, T_world_sensor: np.ndarray,
-                     start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels of both ends ``(N, P, 2)`` clipped to the image, and the mask of segments to draw ``(N, P)``."""
-    n = T_world_sensor.shape[0]
-    s3 = np.broadcast_to(start, (n,) + start.shape[-2:])
-    uv0, f0 = camera.model.project(_to_camera(T_world_cam, T_world_sensor, s3))
-    uv1, f1 = camera.model.project(_to_camera(T_world_cam, T_world_sensor, end))
-    ok = f0 & f1
-    w, h = camera.model.width, camera.model.height
-    uv0, uv1, inside = clip_to_image(uv0, uv1, w, h)
-    return uv0, uv1, ok & inside
 
 
 def clip_to_image(p0: np.ndarray, p1: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -230,8 +208,8 @@ def view_segments(camera: MountedCamera, sensors: list[TactileSensor], T_world_c
     it is not (a silent sensor, ``tactile_valid`` false) nothing is drawn for it.
 
     Both ends of every sensor's vectors go through one camera transform, one projection and
-    one clip (the same element-wise arithmetic as :func:`project_segments`, so the same
-    numbers): the per-call overhead, not the arithmetic, is what a single online frame pays.
+    one clip, with element-wise arithmetic (a frame alone gives the numbers it gives in a
+    batch): the per-call overhead, not the arithmetic, is what a single online frame pays.
     """
     n = T_world_cam.shape[0]
     starts, ends, rots, shifts, values, masks = [], [], [], [], [], []

@@ -16,8 +16,10 @@ from tapvla_convert.annotation import (
     clip_to_image,
     colormap_lut,
     draw_segments,
+    lift_all,
     lift_shear,
     task_scale,
+    view_segments,
 )
 from tapvla_convert.cli import main
 from tapvla_convert.config import load_rig
@@ -96,8 +98,8 @@ def test_start_points_land_on_the_true_pixels_in_every_view(annotated: tuple[Pat
 
 
 def test_projection_of_the_true_state_is_exact(annotated: tuple[Path, dict[str, Path]]) -> None:
-    """With the true joints and width at each image's stamp, the drawn start points are the truth's pixels."""
-    from tapvla_convert.annotation import project_segments
+    """With the true joints and width at each image's stamp, the drawn start points are the truth's pixels
+    (through view_segments, the projection annotate and the online annotator draw with)."""
     from tapvla_convert.synth import prepare_rig
     from tapvla_convert.synth.scenario import Scenario, plan_episode
 
@@ -105,7 +107,7 @@ def test_projection_of_the_true_state_is_exact(annotated: tuple[Path, dict[str, 
     ws = Workspace.open(ws_root)
     cfg = load_rig(ws.rig_path())
     rig = prepare_rig(cfg)
-    worst = 0.0
+    worst, checked = 0.0, 0
     for eid, rec in recs.items():
         gt = GroundTruth.for_recording(rec)
         scen = Scenario(rig.geometry, plan_episode(rig.geometry, gt.meta["task"], gt.meta["variant"], gt.meta["seed"], TIME_SCALE))
@@ -114,14 +116,20 @@ def test_projection_of_the_true_state_is_exact(annotated: tuple[Path, dict[str, 
             stamps = gt[f"camera/{cam.name}/t_ns"]
             t = (stamps - gt.meta["t0_ns"]) / 1e9
             poses = geometry.poses(scen.joint_positions(t), scen.gripper_width(t))
-            for s in cfg.tactile:
-                start = geometry.sensors[s.name].grid_points().reshape(-1, 3)
-                uv, _, ok = project_segments(geometry.cameras[cam.name], poses[f"camera:{cam.name}"], poses[f"sensor:{s.name}"],
-                                             start, np.broadcast_to(start, (t.size,) + start.shape))
-                truth = gt[f"camera/{cam.name}/grid_px/{s.name}"].reshape(t.size, -1, 2)
-                inside = ok & np.all((truth > 0) & (truth < [cam_w(ws, eid, cam.name) - 1, cam_h(ws, eid, cam.name) - 1]), axis=-1)
-                worst = max(worst, float(np.linalg.norm(uv[inside] - truth[inside], axis=-1).max()))
-    print(f"projection of the true state vs truth: max {worst:.2e} px")
+            sensors = [geometry.sensors[s.name] for s in cfg.tactile]
+            still = {s.name: np.zeros((t.size, s.rows, s.cols, 2), np.float32) for s in sensors}  # start = end
+            segs = view_segments(geometry.cameras[cam.name], sensors, poses[f"camera:{cam.name}"],
+                                 {s.name: poses[f"sensor:{s.name}"] for s in sensors}, lift_all(sensors, still, Scale(1e-3, 1.0)))
+            truth = np.concatenate([gt[f"camera/{cam.name}/grid_px/{s.name}"].reshape(t.size, -1, 2) for s in sensors], axis=1)
+            size = [cam_w(ws, eid, cam.name) - 1, cam_h(ws, eid, cam.name) - 1]
+            for k, seg in enumerate(segs):
+                true_px = truth[k][seg.cell]  # cells are numbered in sensor order, as the truth is stacked
+                inside = np.all((true_px > 0) & (true_px < size), axis=-1)
+                if inside.any():
+                    worst = max(worst, float(np.linalg.norm(seg.start[inside] - true_px[inside], axis=-1).max()))
+                    checked += int(inside.sum())
+    print(f"projection of the true state vs truth: max {worst:.2e} px over {checked} start points")
+    assert checked > 0
     assert worst < 1e-3
 
 
