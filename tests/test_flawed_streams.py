@@ -281,14 +281,20 @@ def test_silent_tactile_split_ends_the_episode_at_the_gap(silent_left: tuple[Pat
     assert "stale tactile:left" in res.output
 
 
-def test_silent_tactile_hold_keeps_the_last_image_and_counts(silent_left: tuple[Path, int], clean_ws: Path,
-                                                              tmp_path: Path) -> None:
-    rec, g0 = silent_left
-    res = ingest(rec, rig(tmp_path, tactile__silent_policy="hold"), tmp_path / "ws")
+def _ingest_dropping_nothing(rec: Path, policy: str, clean_ws: Path, tmp_path: Path) -> tuple[Any, dict[str, list[Any]]]:
+    """Ingest with ``silent_policy`` ``policy``; the one episode keeps as many frames as the clean recording's."""
+    res = ingest(rec, rig(tmp_path, tactile__silent_policy=policy), tmp_path / "ws")
     assert res.exit_code == 0, res.output
     (f,) = frames(tmp_path / "ws").values()
     (c,) = frames(clean_ws).values()
     assert len(f["frame_index"]) == len(c["frame_index"])  # nothing dropped
+    return res, f
+
+
+def test_silent_tactile_hold_keeps_the_last_image_and_counts(silent_left: tuple[Path, int], clean_ws: Path,
+                                                              tmp_path: Path) -> None:
+    rec, g0 = silent_left
+    res, f = _ingest_dropping_nothing(rec, "hold", clean_ws, tmp_path)
     st = np.asarray(f["stamp_ns.left"])
     held = np.asarray(f["timestamp_ns"]) - st > 0.05 * S  # older than the tolerance: a held image
     n = int(manifest(tmp_path / "ws")["issues"]["tactile:left: silent, last image held"])
@@ -301,11 +307,7 @@ def test_silent_tactile_hold_keeps_the_last_image_and_counts(silent_left: tuple[
 def test_silent_tactile_invalid_zeroes_the_field_and_flags_the_frames(silent_left: tuple[Path, int], clean_ws: Path,
                                                                      tmp_path: Path) -> None:
     rec, g0 = silent_left
-    res = ingest(rec, rig(tmp_path, tactile__silent_policy="invalid"), tmp_path / "ws")
-    assert res.exit_code == 0, res.output
-    (f,) = frames(tmp_path / "ws").values()
-    (c,) = frames(clean_ws).values()
-    assert len(f["frame_index"]) == len(c["frame_index"])
+    res, f = _ingest_dropping_nothing(rec, "invalid", clean_ws, tmp_path)
     valid = np.asarray(f["tactile_valid.left"])
     t = (np.asarray(f["timestamp_ns"]) - g0) / S
     assert not valid[(t > SILENT[0] + 0.06) & (t < SILENT[1] - 0.06)].any()
