@@ -657,7 +657,8 @@ def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, str
                     rgb = decode_image(m.msg, where)
                     fmt = "rgb8" if rgb.ndim == 3 else "mono8"
                     row = (stamp, fmt, rgb.shape[1], rgb.shape[0], np.ascontiguousarray(rgb).tobytes())
-                _check_size(sizes, s.name, m, rgb, where, plan.grid[0])
+                size = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded_size(row[4])
+                _check_size(sizes, s.name, size, m.log_ns, where, plan.grid[0])
                 timings.decode += time.perf_counter() - td
                 for j, local in targets:
                     tw = time.perf_counter()
@@ -706,20 +707,20 @@ def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, str
     return files
 
 
-def _check_size(sizes: dict[str, tuple[tuple[int, int], int]], name: str, m: Any, rgb: np.ndarray | None, where: str,
-                t0: int) -> None:
-    """Fail at the first image whose size differs from the stream's first: one episode never mixes sizes."""
-    size = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded_size(compressed_bytes(m.msg, where))
+def _check_size(sizes: dict[str, tuple[tuple[int, int], int]], name: str, size: tuple[int, int] | None, log_ns: int,
+                where: str, t0: int) -> None:
+    """Fail at the first image whose size (``None``: not readable from its header) differs from the
+    stream's first: one episode never mixes sizes."""
     if size is None:
         return  # an encoding whose header we do not read: the export's decoder checks it
     if size[0] * size[1] > MAX_IMAGE_PIXELS:  # kept as bytes here: refuse now, not when annotate decodes it
         raise RecordingError(f"{where}: {name} image declares {size[0]}x{size[1]} pixels, more than any camera makes "
                              f"(limit {MAX_IMAGE_PIXELS:,}); the recording is damaged there")
-    first = sizes.setdefault(name, (size, m.log_ns))
+    first = sizes.setdefault(name, (size, log_ns))
     if first[0] != size:
         (w0, h0), log0 = first
         raise RecordingError(
-            f"{where} ({(m.log_ns - t0) / 1e9:.3f} s into the grid): {name} images change size from {w0}x{h0} "
+            f"{where} ({(log_ns - t0) / 1e9:.3f} s into the grid): {name} images change size from {w0}x{h0} "
             f"(the first image, log time {log0}) to {size[0]}x{size[1]}; an episode cannot mix image sizes. Split the "
             "recording at that time (e.g. `ros2 bag convert` / `mcap filter`) and ingest the parts")
 
