@@ -24,7 +24,7 @@ from .errors import WorkspaceError
 from .geometry.calibration_io import Intrinsics
 from .geometry.rig import RigGeometry, rig_geometry
 from .stats import load_stats
-from .workspace import (Workspace, atomic_write_bytes, disk_full_message, is_disk_full, safe_name, sha256_file,
+from .workspace import (Workspace, atomic_write_bytes, disk_full_message, is_disk_full, safe_name, file_digest,
                         sha256_json, write_parquet)
 
 STAGE = "annotate"
@@ -113,7 +113,7 @@ def annotate_job(ws_root: Path, episode_id: str, force: bool, preview: bool, mp4
         frames = ws.frames(episode_id)
         task = frames.column("task")[0].as_py()
         scale = task_scale(stats, task)
-        key = {"inputs": sha256_json(manifest["files"]), "stats": sha256_file(ws.root / "stats.json"),
+        key = {"inputs": sha256_json(manifest["files"]), "stats": file_digest(ws.root / "stats.json"),
                "tool": __version__, "rig": cfg.digest(), "preview": [preview, mp4, arrows]}
         if not force and ws.manifest_complete(ws.read_manifest(STAGE, episode_id), key):
             return AnnotateResult(episode_id, "skipped", frames.num_rows)

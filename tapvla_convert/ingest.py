@@ -9,6 +9,9 @@ Two passes over the recording keep memory flat whatever its length:
    uses are turned into workspace rows (the recording's own JPEG bytes, raw images
    losslessly) and, for the gels, into pooled shear, frame by frame.
 
+A recording without flaws is read once: during pass 1, :mod:`.onepass` guesses the plan
+and writes the episode as the images go by; pass 2 runs only where the real plan differs.
+
 The unit is pure: recording + rig config + options -> workspace files and a manifest.
 """
 
@@ -26,21 +29,21 @@ import pyarrow as pa
 
 from . import __version__
 from .config import RigConfig, StreamSource, ros2_type
+from .episode_files import ImageOut, ShearTrack, check_size, image_row
 from .errors import RecordingError, TapvlaError
+from .onepass import OnePass
 from .geometry.calibration_io import intrinsics_from_camera_info_msg
-from .image_size import encoded_size
 from .sources import open_recording
 from .sources.base import Stamp
-from .sources.decode import MAX_IMAGE_PIXELS, compressed_bytes, compressed_format, decode_image, field_value
+from .sources.decode import field_value
 from .sync import (Ordered, Selection, clock_jumps, common_span, fill_zero_stamps, frame_grid, order_messages, select,
                    take_at)
 from .tactile import ShearEstimator
-from .workspace import (ParquetSink, Workspace, disk_full_message, is_disk_full, safe_name, sha256_file, sha256_json,
+from .workspace import (Workspace, disk_full_message, is_disk_full, safe_name, file_digest, sha256_json,
                         write_parquet)
 
 STAGE = "ingest"
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
-_BATCH = 32  # image rows per parquet write
 
 
 @dataclass
@@ -79,6 +82,8 @@ class RecordingResult:
     #: A damaged recording read up to its damage: what was recovered and what is lost (--strict refuses it).
     warnings: list[str] = field(default_factory=list)
     timings: Timings = field(default_factory=Timings)
+    #: How often the recording was read: 1 when the single pass held (see onepass), else 2 (0: skipped or failed early).
+    passes: int = 0
 
     @property
     def frames(self) -> int:
@@ -230,6 +235,8 @@ def _ordered(s: Stream, ser: _Series, cfg: RigConfig, path: Path, issues: dict[s
 class IngestOptions:
     force: bool = False
     strict: bool = False  # a damaged recording (read up to its damage otherwise) is an error
+    #: False: always read the images in a second pass (the reference the single pass is tested against; see onepass).
+    single_pass: bool = True
 
 
 def params_key(cfg: RigConfig) -> str:
@@ -243,7 +250,7 @@ def ingest_recording(path: Path, cfg: RigConfig, ws: Workspace, recording_id: st
     path = Path(path)
     result = RecordingResult(path, recording_id, "failed")
     try:
-        key = {"recording_sha256": sha256_file(path) if path.is_file() else _dir_digest(path), "params": params_key(cfg)}
+        key = {"recording_xxh3": file_digest(path) if path.is_file() else _dir_digest(path), "params": params_key(cfg)}
         manifest = ws.read_manifest(STAGE, recording_id)
         if not options.force and ws.manifest_complete(manifest, key):
             assert manifest is not None
@@ -256,7 +263,7 @@ def ingest_recording(path: Path, cfg: RigConfig, ws: Workspace, recording_id: st
             if options.strict and result.warnings:
                 raise RecordingError(f"{result.warnings[0]}. Refused (--strict); it was ingested before without --strict")
             return result
-        _run(path, cfg, ws, recording_id, key, result, options.strict)
+        _run(path, cfg, ws, recording_id, key, result, options.strict, options.single_pass)
         result.status = "done"
     except TapvlaError as exc:
         result.error = str(exc)
@@ -268,11 +275,11 @@ def ingest_recording(path: Path, cfg: RigConfig, ws: Workspace, recording_id: st
 
 
 def _dir_digest(path: Path) -> str:
-    return sha256_json({p.name: sha256_file(p) for p in sorted(path.iterdir()) if p.is_file()})
+    return sha256_json({p.name: file_digest(p) for p in sorted(path.iterdir()) if p.is_file()})
 
 
 def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict[str, Any], result: RecordingResult,
-         strict: bool = False) -> None:
+         strict: bool = False, single_pass: bool = True) -> None:
     timings = result.timings
     streams = streams_of(cfg)
     with open_recording(path, cfg.msg_paths, strict=strict) as rec:
@@ -281,12 +288,28 @@ def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict
         check_topics(path, rec.topics(), cfg)
         metadata = rec.metadata()
         task = cfg.task.task_for(path, metadata)
-        series, intrinsics, markers = _first_pass(rec, cfg, streams, timings)
-        plan = _plan(cfg, streams, series, markers, path)
-        result.grid_frames = plan.grid.size
-        result.dropped = plan.dropped
-        result.issues = plan.issues
-        files = _second_pass(rec, cfg, ws, recording_id, streams, series, plan, task, timings)
+        series = {s.name: _Series() for s in streams}
+        one = None
+        if single_pass and OnePass.eligible(cfg, streams):
+            one = OnePass(cfg, streams, series, {s.name: _image_path(ws, recording_id, s.name) for s in streams if s.image}, path)
+        try:
+            intrinsics, markers = _first_pass(rec, cfg, streams, series, timings, one)
+            plan = _plan(cfg, streams, series, markers, path)
+            result.grid_frames = plan.grid.size
+            result.dropped = plan.dropped
+            result.issues = plan.issues
+            if one is not None and one.finish(plan, _grasped(cfg, plan), timings):
+                outs, tracks = one.files()
+                files = _commit(cfg, ws, plan, [recording_id], task, _image_stamps(plan, [s for s in streams if s.image]),
+                                outs, tracks, timings)
+                result.passes = 1
+            else:
+                files = _second_pass(rec, cfg, ws, recording_id, streams, series, plan, task, timings)
+                result.passes = 2
+        except BaseException:
+            if one is not None:
+                one.abort()
+            raise
     episodes = [EpisodeResult(eid, n, task) for eid, n in plan.episode_sizes(recording_id)]
     result.episodes = episodes
     warnings = _episode_warnings(cfg, plan, [e.id for e in episodes])
@@ -307,30 +330,42 @@ def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict
     timings.write += time.perf_counter() - t
 
 
-def _first_pass(rec: Any, cfg: RigConfig, streams: list[Stream], timings: Timings
-                ) -> tuple[dict[str, _Series], dict[str, Any], list[int]]:
-    series = {s.name: _Series() for s in streams}
+def _first_pass(rec: Any, cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], timings: Timings,
+                one: OnePass | None) -> tuple[dict[str, Any], list[int]]:
+    """Every stream's stamps (and the small streams' values) into ``series``; the cameras' intrinsics and the
+    split markers. ``one``: the single pass, fed every message as it goes by."""
     by_topic: dict[str, list[Stream]] = defaultdict(list)
     for s in streams:
         by_topic[s.source.topic].append(s)
     info_topics = {c.camera_info_topic: c.name for c in cfg.cameras if c.camera_info_topic}
-    small = sorted({s.source.topic for s in streams if not s.image} | set(info_topics) |
-                   ({cfg.split.topic} if cfg.split else set()))
+    small = sorted({s.source.topic for s in streams if not s.image} | ({cfg.split.topic} if cfg.split else set()))
     intrinsics: dict[str, Any] = {c.name: _intrinsics_json(c.intrinsics, "file") for c in cfg.cameras if c.intrinsics}
     markers: list[int] = []
     image_topics = sorted({s.source.topic for s in streams if s.image})
     t = time.perf_counter()
+    # A camera's intrinsics come from its first CameraInfo: read up to it, not every one (a third of the small messages).
+    todo = {topic: name for topic, name in info_topics.items() if name not in intrinsics}
+    if todo:
+        for m in rec.messages(sorted(todo), lambda topic, i: i == 0):
+            where = f"{rec.path} topic {m.topic} at log time {m.log_ns}"
+            intrinsics[todo.pop(m.topic)] = _intrinsics_json(intrinsics_from_camera_info_msg(m.msg, where), m.topic)
+            if not todo:
+                break
     # One pass: the small streams decoded, the image streams only for their header stamps.
+    grasp = f"gripper.{cfg.gripper.grasped.source}"
     for m in rec.scan(small, image_topics):
         if isinstance(m, Stamp):
             for s in by_topic[m.topic]:
-                stamp = m.stamp_ns if s.source.stamp == "header" else m.log_ns
-                series[s.name].stamps.append(_stamp(stamp, m.log_ns, s.source, f"{rec.path} topic {m.topic}"))
-                series[s.name].logs.append(m.log_ns)
+                ser = series[s.name]
+                stamp = _stamp(m.stamp_ns if s.source.stamp == "header" else m.log_ns, m.log_ns, s.source,
+                               f"{rec.path} topic {m.topic}")
+                ser.stamps.append(stamp)
+                ser.logs.append(m.log_ns)
+                if one is not None:
+                    one.seen(s.name, stamp)
+                    one.image(s.name, stamp, m.log_ns, len(ser.stamps) - 1, m.load)
             continue
         where = f"{rec.path} topic {m.topic} at log time {m.log_ns}"
-        if m.topic in info_topics and info_topics[m.topic] not in intrinsics:
-            intrinsics[info_topics[m.topic]] = _intrinsics_json(intrinsics_from_camera_info_msg(m.msg, where), m.topic)
         if cfg.split is not None and m.topic == cfg.split.topic:
             markers.append(int(m.log_ns if cfg.split.stamp == "log" else (m.stamp_ns or m.log_ns)))
         for s in by_topic.get(m.topic, []):
@@ -341,11 +376,15 @@ def _first_pass(rec: Any, cfg: RigConfig, streams: list[Stream], timings: Timing
                 ser.values.append(_joint_values(m.msg, s.source, cfg.robot.arm_joints, where))
             else:
                 ser.values.append(_scalar_value(m.msg, s.source, where))
-    timings.read += time.perf_counter() - t
+            if one is not None:
+                one.seen(s.name, ser.stamps[-1])
+                if s.name == grasp:
+                    one.small()
+    timings.read += time.perf_counter() - t - (sum(one.spent.values()) if one is not None else 0.0)
     missing = [c.name for c in cfg.cameras if c.name not in intrinsics]
     if missing:
         raise RecordingError(f"{rec.path}: no CameraInfo message for camera(s) {', '.join(missing)}")
-    return series, intrinsics, markers
+    return intrinsics, markers
 
 
 def _intrinsics_json(intr: Any, source: str) -> dict[str, Any]:
@@ -478,7 +517,8 @@ def _plan(cfg: RigConfig, streams: list[Stream], series: dict[str, _Series], mar
 
 
 def _frames_table(cfg: RigConfig, plan: _Plan, j: int, eid: str, task: str,
-                  shear: dict[str, list[Any]], image_stamps: dict[str, np.ndarray]) -> pa.Table:
+                  shear: dict[str, tuple[list[np.ndarray], list[bool], list[int]]], image_stamps: dict[str, np.ndarray]
+                  ) -> pa.Table:
     grid = plan.grid
     seg, nxt = plan.segments[j], plan.nexts[j]
     n_arm = len(cfg.robot.arm_joints)
@@ -555,46 +595,6 @@ def _fixed(values: np.ndarray, size: int, typ: pa.DataType) -> pa.FixedSizeListA
     return pa.FixedSizeListArray.from_arrays(flat, size)
 
 
-IMAGE_SCHEMA = pa.schema([("frame_index", pa.int64()), ("stamp_ns", pa.int64()), ("format", pa.string()),
-                          ("width", pa.int32()), ("height", pa.int32()), ("data", pa.binary())])
-
-
-class _ImageOut:
-    """Rows of one image stream for one episode, written in frame order as their messages arrive."""
-
-    def __init__(self, path: Path, n: int) -> None:
-        # lz4: images compress little (sensor noise) and zstd costs 60 % more time for 14 % less space.
-        self.sink = ParquetSink(path, IMAGE_SCHEMA, compression="lz4")
-        self.n = n
-        self.next = 0
-        self.pending: dict[int, tuple[int, str, int, int, bytes]] = {}
-        self.rows: list[tuple[int, int, str, int, int, bytes]] = []
-
-    def put(self, local: int, row: tuple[int, str, int, int, bytes]) -> list[int]:
-        """Queue a frame's row; returns the frame indices that became writable, in order."""
-        self.pending[local] = row
-        ready = []
-        while self.next in self.pending:
-            self.rows.append((self.next, *self.pending.pop(self.next)))
-            ready.append(self.next)
-            self.next += 1
-        if len(self.rows) >= _BATCH:
-            self.flush()
-        return ready
-
-    def flush(self) -> None:
-        if self.rows:
-            cols = list(zip(*self.rows))
-            self.sink.write(pa.table([pa.array(c, t) for c, t in zip(cols, IMAGE_SCHEMA.types)], schema=IMAGE_SCHEMA))
-            self.rows = []
-
-    def commit(self) -> None:
-        if self.next != self.n:
-            raise RecordingError(f"{self.sink.path.name}: {self.n - self.next} frames got no image")
-        self.flush()
-        self.sink.commit()
-
-
 def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, streams: list[Stream],
                  series: dict[str, _Series], plan: _Plan, task: str, timings: Timings) -> list[Path]:
     image_streams = [s for s in streams if s.image]
@@ -602,27 +602,17 @@ def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, str
     eids = [episode_id(recording_id, j, n_seg) for j in range(n_seg)]
     # Which (episode, local frame) each message (by its log-order position per stream) feeds.
     users: dict[str, dict[int, list[tuple[int, int]]]] = {}
-    image_stamps: dict[str, np.ndarray] = {}
+    image_stamps = _image_stamps(plan, image_streams)
     for s in image_streams:
-        stamps_sorted, order = plan.ordered[s.name].stamps, plan.ordered[s.name].order
-        sel = plan.selections[s.name]
-        image_stamps[s.name.split(":", 1)[1]] = stamps_sorted[sel.index]
+        order, sel = plan.ordered[s.name].order, plan.selections[s.name]
         table: dict[int, list[tuple[int, int]]] = defaultdict(list)
         for j, seg in enumerate(plan.segments):
             for local, k in enumerate(seg):
                 table[int(order[sel.index[k]])].append((j, local))
         users[s.name] = table
-    outs: dict[tuple[str, int], _ImageOut] = {}
-    for j, seg in enumerate(plan.segments):
-        d = ws.episode_dir(eids[j])
-        for s in image_streams:
-            kind, name = s.name.split(":", 1)
-            folder = "cameras" if kind == "camera" else "tactile"
-            outs[(s.name, j)] = _ImageOut(d / folder / f"{safe_name(name)}.parquet", seg.size)
-    grasped = _grasped(cfg, plan)
-    estimators = {t.name: ShearEstimator.from_config(t, cfg.gripper) for t in cfg.tactile}
-    shear: dict[tuple[str, int], list[list[Any]]] = {(t.name, j): [[], [], []] for t in cfg.tactile for j in range(n_seg)}
-    tactile_pending: dict[tuple[str, int], dict[int, np.ndarray]] = defaultdict(dict)
+    outs = {(s.name, j): ImageOut(_image_path(ws, eids[j], s.name), seg.size)
+            for j, seg in enumerate(plan.segments) for s in image_streams}
+    tracks = {(t.name, j): _track(cfg, plan, t.name, j) for t in cfg.tactile for j in range(n_seg)}
     by_topic: dict[str, list[Stream]] = defaultdict(list)
     for s in image_streams:
         by_topic[s.source.topic].append(s)
@@ -636,7 +626,6 @@ def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, str
             return True
         return False
 
-    files: list[Path] = []
     try:
         t = time.perf_counter()
         for m in rec.messages(sorted(by_topic), keep):
@@ -650,79 +639,61 @@ def _second_pass(rec: Any, cfg: RigConfig, ws: Workspace, recording_id: str, str
                 td = time.perf_counter()
                 kind, name = s.name.split(":", 1)
                 stamp = int(image_stamps[name][plan.segments[targets[0][0]][targets[0][1]]])
-                rgb = None
-                if kind == "camera" and ros2_type(m.msgtype) == "sensor_msgs/msg/CompressedImage":
-                    row = (stamp, compressed_format(m.msg, where), 0, 0, compressed_bytes(m.msg, where))
-                else:
-                    rgb = decode_image(m.msg, where)
-                    fmt = "rgb8" if rgb.ndim == 3 else "mono8"
-                    row = (stamp, fmt, rgb.shape[1], rgb.shape[0], np.ascontiguousarray(rgb).tobytes())
-                size = (rgb.shape[1], rgb.shape[0]) if rgb is not None else encoded_size(row[4])
-                _check_size(sizes, s.name, size, m.log_ns, where, plan.grid[0])
+                row, rgb, size = image_row(m, kind, stamp, where)
+                check_size(sizes, s.name, size, m.log_ns, where, plan.grid[0])
                 timings.decode += time.perf_counter() - td
                 for j, local in targets:
                     tw = time.perf_counter()
-                    ready = outs[(s.name, j)].put(local, row)
+                    outs[(s.name, j)].put(local, row)
                     timings.write += time.perf_counter() - tw
                     if kind == "tactile":
-                        tactile_pending[(name, j)][local] = rgb  # type: ignore[assignment]
                         tf = time.perf_counter()
-                        for r in ready:
-                            img = tactile_pending[(name, j)].pop(r)
-                            k = plan.segments[j][r]
-                            if r == 0:
-                                estimators[name].reset()
-                            acc = shear[(name, j)]
-                            if name in plan.invalid and plan.invalid[name][k]:
-                                # Silent sensor (silent_policy: invalid): no field, and the base stays as it was.
-                                acc[0].append(np.zeros((cfg.tactile_sensor(name).grid_rows, cfg.tactile_sensor(name).grid_cols, 2),
-                                                       np.float32))
-                                acc[1].append(False)
-                                acc[2].append(acc[2][-1] if acc[2] else 0)
-                                continue
-                            try:
-                                step = estimators[name].step(int(plan.grid[k]), img, bool(grasped[k]))
-                            except ValueError as exc:
-                                raise RecordingError(f"{where}: {exc}") from None
-                            acc[0].append(step.pooled)
-                            acc[1].append(step.reset)
-                            base_k = int(np.searchsorted(plan.grid[plan.segments[j]], step.base_t_ns))
-                            acc[2].append(base_k)
+                        assert rgb is not None
+                        tracks[(name, j)].add(local, rgb, where)
+                        tracks[(name, j)].advance()
                         timings.flow += time.perf_counter() - tf
             t = time.perf_counter()
-        tw = time.perf_counter()
-        for out in outs.values():
-            out.commit()
-            files.append(out.sink.path)
-        for j, seg in enumerate(plan.segments):
-            per = {tname: shear[(tname, j)] for tname in estimators}
-            path = ws.episode_dir(eids[j]) / "frames.parquet"
-            write_parquet(path, _frames_table(cfg, plan, j, eids[j], task, per, image_stamps))
-            files.append(path)
-        timings.write += time.perf_counter() - tw
+        return _commit(cfg, ws, plan, eids, task, image_stamps, outs, tracks, timings)
     except BaseException:
         for out in outs.values():
-            out.sink.abort()
+            out.abort()
         raise
+
+
+def _image_stamps(plan: _Plan, image_streams: list[Stream]) -> dict[str, np.ndarray]:
+    """Per camera / gel: the stamp of the image each grid frame takes."""
+    return {s.name.split(":", 1)[1]: plan.ordered[s.name].stamps[plan.selections[s.name].index] for s in image_streams}
+
+
+def _image_path(ws: Workspace, eid: str, stream: str) -> Path:
+    kind, name = stream.split(":", 1)
+    return ws.episode_dir(eid) / ("cameras" if kind == "camera" else "tactile") / f"{safe_name(name)}.parquet"
+
+
+def _track(cfg: RigConfig, plan: _Plan, name: str, j: int) -> ShearTrack:
+    """The shear of gel ``name`` over episode ``j``, every grasp state known (the plan is made)."""
+    seg = plan.segments[j]
+    grasped = _grasped(cfg, plan)[seg]
+    silent = plan.invalid.get(name)
+    return ShearTrack(ShearEstimator.from_config(cfg.tactile_sensor(name), cfg.gripper), lambda r: int(plan.grid[seg[r]]),
+                      lambda r: bool(grasped[r]), None if silent is None else (lambda r: bool(silent[seg[r]])))
+
+
+def _commit(cfg: RigConfig, ws: Workspace, plan: _Plan, eids: list[str], task: str, image_stamps: dict[str, np.ndarray],
+            outs: dict[tuple[str, int], ImageOut], tracks: dict[tuple[str, int], ShearTrack], timings: Timings) -> list[Path]:
+    """Every episode's image files put in place, then its frame table: the files to list in the manifest."""
+    tw = time.perf_counter()
+    files: list[Path] = []
+    for (_, j), out in outs.items():
+        out.commit(int(plan.segments[j].size))
+        files.append(out.sink.path)
+    for j, seg in enumerate(plan.segments):
+        per = {t.name: tracks[(t.name, j)].result(int(seg.size)) for t in cfg.tactile}
+        path = ws.episode_dir(eids[j]) / "frames.parquet"
+        write_parquet(path, _frames_table(cfg, plan, j, eids[j], task, per, image_stamps))
+        files.append(path)
+    timings.write += time.perf_counter() - tw
     return files
-
-
-def _check_size(sizes: dict[str, tuple[tuple[int, int], int]], name: str, size: tuple[int, int] | None, log_ns: int,
-                where: str, t0: int) -> None:
-    """Fail at the first image whose size (``None``: not readable from its header) differs from the
-    stream's first: one episode never mixes sizes."""
-    if size is None:
-        return  # an encoding whose header we do not read: the export's decoder checks it
-    if size[0] * size[1] > MAX_IMAGE_PIXELS:  # kept as bytes here: refuse now, not when annotate decodes it
-        raise RecordingError(f"{where}: {name} image declares {size[0]}x{size[1]} pixels, more than any camera makes "
-                             f"(limit {MAX_IMAGE_PIXELS:,}); the recording is damaged there")
-    first = sizes.setdefault(name, (size, log_ns))
-    if first[0] != size:
-        (w0, h0), log0 = first
-        raise RecordingError(
-            f"{where} ({(log_ns - t0) / 1e9:.3f} s into the grid): {name} images change size from {w0}x{h0} "
-            f"(the first image, log time {log0}) to {size[0]}x{size[1]}; an episode cannot mix image sizes. Split the "
-            "recording at that time (e.g. `ros2 bag convert` / `mcap filter`) and ingest the parts")
 
 
 def iter_recordings(inputs: list[Path]) -> Iterator[Path]:

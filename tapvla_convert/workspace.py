@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import xxhash
 import yaml
 
 from . import __version__
@@ -78,8 +79,11 @@ def disk_full_message(exc: OSError, root: Path, rerun: str) -> str:
             f"free space on {root} and run `{rerun}` again (this unit is redone, finished ones are skipped)")
 
 
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
+def file_digest(path: Path, chunk: int = 1 << 22) -> str:
+    """A file's content hash: XXH3-128, hex. It detects changed or damaged files (what resuming
+    needs, not a defence against forgery) at ~10 GB/s, where sha256 managed ~1 GB/s and was a
+    tenth of an ingest's time (the recording and every file made from it are hashed)."""
+    h = xxhash.xxh3_128()
     with open(path, "rb") as f:
         while block := f.read(chunk):
             h.update(block)
@@ -301,13 +305,13 @@ class Workspace:
             return False
         for rel, digest in manifest.get("files", {}).items():
             path = self.root / rel
-            if not path.is_file() or sha256_file(path) != digest:
+            if not path.is_file() or file_digest(path) != digest:
                 return False
         return True
 
     def write_manifest(self, stage: str, unit_id: str, key: dict[str, Any], files: list[Path], extra: dict[str, Any]) -> None:
         record = {"key": key, "tool_version": __version__,
-                  "files": {str(p.relative_to(self.root)): sha256_file(p) for p in sorted(files)}, **extra}
+                  "files": {str(p.relative_to(self.root)): file_digest(p) for p in sorted(files)}, **extra}
         atomic_write_json(self.manifest_path(stage, unit_id), record)
 
     def manifests(self, stage: str) -> list[dict[str, Any]]:

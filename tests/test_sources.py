@@ -103,7 +103,7 @@ def test_real_recording_topics_times_and_every_message(name: str) -> None:
                 assert info.first_log_ns is info.last_log_ns is None
         # stamps() reads header stamps without decoding; it must agree with the decoded messages
         decoded = [(m.topic, m.stamp_ns, m.log_ns) for m in rec.messages(list(topics))]
-        assert [tuple(s) for s in rec.stamps(list(topics))] == decoded
+        assert [(s.topic, s.stamp_ns, s.log_ns) for s in rec.stamps(list(topics))] == decoded
 
 
 @needs_real
@@ -296,8 +296,13 @@ def test_stamps_match_decoded_messages(sample: tuple[str, Path]) -> None:
     _, path = sample
     with open_recording(path) as rec:
         topics = list(rec.topics())
-        assert [tuple(s) for s in rec.stamps(topics)] == [(m.topic, m.stamp_ns, m.log_ns) for m in rec.messages(topics)]
+        assert [(s.topic, s.stamp_ns, s.log_ns) for s in rec.stamps(topics)] == [(m.topic, m.stamp_ns, m.log_ns) for m in rec.messages(topics)]
         assert all(s.stamp_ns is None for s in rec.stamps(topics, header=False))
+        # scan's Stamps decode later, on demand, to the message messages() gives (ingest's single pass relies on it)
+        later = [s.load() for s in rec.scan([], topics)]  # type: ignore[misc]
+        now = list(rec.messages(topics))
+        assert [(m.topic, m.msgtype, m.stamp_ns, m.log_ns, repr(m.msg)) for m in later] == \
+            [(m.topic, m.msgtype, m.stamp_ns, m.log_ns, repr(m.msg)) for m in now]
 
 
 def test_only_requested_topics_are_decoded(sample: tuple[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
@@ -340,6 +345,9 @@ def test_unsupported_and_corrupt_images_are_refused(tmp_path: Path) -> None:
             w.write("/bayer", "sensor_msgs/msg/Image", raw("bayer_rggb8", np.zeros(8), 4), T0 + 1)
             w.write("/mono16", "sensor_msgs/msg/Image", raw("mono16", np.zeros(16), 8), T0 + 2)
             w.write("/padded", "sensor_msgs/msg/Image", raw("rgb8", padded, 17, big=1), T0 + 3)
+            padded_bgr = padded.copy()
+            padded_bgr[:, :12] = rgb(0, 2, 4)[:, :, ::-1].reshape(2, 12)
+            w.write("/padded_bgr", "sensor_msgs/msg/Image", raw("bgr8", padded_bgr, 17), T0 + 3)
             w.write("/rgba", "sensor_msgs/msg/Image", raw("rgba8", rgba, 16), T0 + 4)
             w.write("/bgra", "sensor_msgs/msg/Image", raw("bgra8", rgba[:, :, [2, 1, 0, 3]], 16), T0 + 5)
             w.write("/short", "sensor_msgs/msg/Image", raw("rgb8", np.zeros(20), 12), T0 + 6)
@@ -358,6 +366,7 @@ def test_unsupported_and_corrupt_images_are_refused(tmp_path: Path) -> None:
         with pytest.raises(RecordingError, match="'mono16' is not supported"):
             decode_image(msgs["/mono16"], where("/mono16"))
         np.testing.assert_array_equal(decode_image(msgs["/padded"]), rgb(0, 2, 4))  # row padding skipped
+        np.testing.assert_array_equal(decode_image(msgs["/padded_bgr"]), rgb(0, 2, 4))
         np.testing.assert_array_equal(decode_image(msgs["/rgba"]), rgb(1, 2, 4))  # alpha dropped
         np.testing.assert_array_equal(decode_image(msgs["/bgra"]), rgb(1, 2, 4))
         with pytest.raises(RecordingError, match=r"/short: rgb8 image 4x2 .* got 20; the message is corrupt"):

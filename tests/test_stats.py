@@ -63,7 +63,7 @@ def add_episode(ws: Workspace, rig: RigConfig, eid: str, task: str, fields: Fiel
         cols[f"base_reset.{t.name}"] = pa.array(np.zeros(frames, bool))
     path = ws.episode_dir(eid) / "frames.parquet"
     write_parquet(path, pa.table(cols))
-    ws.write_manifest("ingest", eid, {"recording_sha256": hashlib.sha256(eid.encode()).hexdigest(), "params": "p"}, [path], {
+    ws.write_manifest("ingest", eid, {"recording_xxh3": hashlib.sha256(eid.encode()).hexdigest(), "params": "p"}, [path], {
         "recording": f"{eid}.mcap", "task": task, "instruction": task, "fps": rig.fps, "grid_frames": frames,
         "dropped": {}, "episodes": [{"id": eid, "frames": frames, "task": task}], "cameras": {},
         "tactile": {t.name: {"width": t.image_width, "height": t.image_height, "rows": t.grid_rows, "cols": t.grid_cols}

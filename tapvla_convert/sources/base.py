@@ -60,11 +60,15 @@ class Message(NamedTuple):
 
 
 class Stamp(NamedTuple):
-    """The times of one message without its content (see :meth:`Recording.stamps`)."""
+    """The times of one message without its content (see :meth:`Recording.stamps`).
+
+    From :meth:`Recording.scan`, ``load()`` decodes the message later if wanted (it keeps the
+    message's bytes alive while the Stamp is held)."""
 
     topic: str
     stamp_ns: int | None
     log_ns: int
+    load: Callable[[], Message] | None = None
 
 
 @runtime_checkable

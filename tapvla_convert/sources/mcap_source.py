@@ -24,6 +24,7 @@ import io
 import os
 import struct
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from functools import partial
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
@@ -39,6 +40,7 @@ from rosbags.typesys.store import Typestore
 from ..errors import RecordingError
 from .base import (
     METADATA_RECORD,
+    Keep,
     Message,
     RecordingBase,
     Stamp,
@@ -472,10 +474,14 @@ class McapRecording(RecordingBase):
                 d, msg = self._decode(channel, d, message)
                 yield Message(channel.topic, d.msgtype, stamp_of(msg), message.log_time, msg)
             elif d.header is True:
-                yield Stamp(channel.topic, header_stamp_cdr(message.data), message.log_time)
+                yield Stamp(channel.topic, header_stamp_cdr(message.data), message.log_time, partial(self._load, channel, message))
             else:
                 stamp = stamp_of(self._decode(channel, d, message)[1]) if d.header is None else None
-                yield Stamp(channel.topic, stamp, message.log_time)
+                yield Stamp(channel.topic, stamp, message.log_time, partial(self._load, channel, message))
+
+    def _load(self, channel: Channel, message: McapMessage) -> Message:
+        d, msg = self._decode(channel, self._decoder(channel), message)
+        return Message(channel.topic, d.msgtype, stamp_of(msg), message.log_time, msg)
 
     def _stamps(self, wanted: list[str], header: bool) -> Iterator[Stamp]:
         for channel, message in self._iter(wanted):

@@ -18,6 +18,7 @@ A ROS 1 bag without index (or with a damaged one) is read record by record by
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
+from functools import partial
 from pathlib import Path
 
 import yaml
@@ -28,6 +29,7 @@ from rosbags.typesys.store import Typestore
 
 from ..errors import RecordingError
 from .base import (
+    Keep,
     Message,
     RecordingBase,
     Stamp,
@@ -291,7 +293,11 @@ class RosbagsRecording(RecordingBase):
                 continue
             kind = layout.get(id(conn), False)
             stamp = read_header(raw) if kind is True else stamp_of(self._decode(conn, log_ns, raw)) if kind is None else None
-            yield Stamp(conn.topic, stamp, log_ns)
+            yield Stamp(conn.topic, stamp, log_ns, partial(self._load, conn, log_ns, raw))
+
+    def _load(self, conn: Connection, log_ns: int, raw: bytes) -> Message:
+        msg = self._decode(conn, log_ns, raw)
+        return Message(conn.topic, ros2_name(conn.msgtype), stamp_of(msg), log_ns, msg)
 
     def _stamps(self, conns: list[Connection], layout: dict[int, bool | None], header: bool) -> Iterator[Stamp]:
         read_header = header_stamp_ros1 if self._ros1 else header_stamp_cdr
