@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+import lz4.block
 import numpy as np
 import pyarrow as pa
 
@@ -71,8 +72,8 @@ class ImageOut:
     """
 
     def __init__(self, path: Path, n: int | None, hold: int = 0) -> None:
-        # lz4: images compress little (sensor noise) and zstd costs 60 % more time for 14 % less space.
-        self.sink = ParquetSink(path, IMAGE_SCHEMA, compression="lz4")
+        self.path = path
+        self.sink: ParquetSink | None = None  # opened at the first write, once the images show how they compress
         self.n = n  # frames expected (None: told at commit)
         self.hold = hold
         self.next = 0
@@ -91,6 +92,8 @@ class ImageOut:
 
     def _write(self, count: int) -> None:
         batch, self.rows = self.rows[:count], self.rows[count:]
+        if self.sink is None:
+            self.sink = ParquetSink(self.path, IMAGE_SCHEMA, compression=image_compression(batch[0][2], [r[-1] for r in batch]))
         cols = list(zip(*batch))
         self.sink.write(pa.table([pa.array(c, t) for c, t in zip(cols, IMAGE_SCHEMA.types)], schema=IMAGE_SCHEMA))
         self.written += len(batch)
@@ -100,16 +103,41 @@ class ImageOut:
         n = self.n if n is None else n
         assert n is not None
         if self.next < n:
-            raise RecordingError(f"{self.sink.path.name}: {n - self.next} frames got no image")
+            raise RecordingError(f"{self.path.name}: {n - self.next} frames got no image")
         if self.written > n:
-            raise SpeculationFailed(f"{self.sink.path.name}: {self.written} rows written, the episode has {n}")
+            raise SpeculationFailed(f"{self.path.name}: {self.written} rows written, the episode has {n}")
         self.rows = self.rows[:n - self.written]
         while self.rows:
             self._write(BATCH)
+        if self.sink is None:
+            self.sink = ParquetSink(self.path, IMAGE_SCHEMA, compression="none")
         self.sink.commit()
 
     def abort(self) -> None:
-        self.sink.abort()
+        if self.sink is not None:
+            self.sink.abort()
+
+
+#: lz4 is used where it saves at least this share of a raw image stream's bytes.
+LZ4_MIN_SAVING = 0.1
+_SAMPLES = 4
+
+
+def image_compression(fmt: str, data: list[bytes]) -> str:
+    """``"lz4"`` or ``"none"`` for a stream's image file: its format, and how well a few of its first images compress.
+
+    JPEG and PNG bytes are already entropy-coded (lz4 takes 2 % off) and are written as they are. Raw
+    pixels vary: lz4 takes two thirds off a rendered camera image and half off gel images that went
+    through a video codec, and nothing off images with sensor noise, where it costs ~50 ms per
+    100 frames of the paper rig for no gain. Decided from the data only, so reruns write the same bytes.
+    """
+    if fmt in ("jpeg", "png") or not data:
+        return "none"
+    picks = sorted({round(i * (len(data) - 1) / max(1, _SAMPLES - 1)) for i in range(_SAMPLES)})
+    sample = b"".join(data[i] for i in picks)
+    if not sample:
+        return "none"
+    return "lz4" if len(lz4.block.compress(sample, store_size=False)) <= (1 - LZ4_MIN_SAVING) * len(sample) else "none"
 
 
 class ShearTrack:

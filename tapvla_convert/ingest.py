@@ -686,7 +686,7 @@ def _commit(cfg: RigConfig, ws: Workspace, plan: _Plan, eids: list[str], task: s
     files: list[Path] = []
     for (_, j), out in outs.items():
         out.commit(int(plan.segments[j].size))
-        files.append(out.sink.path)
+        files.append(out.path)
     for j, seg in enumerate(plan.segments):
         per = {t.name: tracks[(t.name, j)].result(int(seg.size)) for t in cfg.tactile}
         path = ws.episode_dir(eids[j]) / "frames.parquet"

@@ -234,7 +234,7 @@ class OnePass:
         """Delete the files begun, and the folders made for them if nothing else is in them."""
         for out in self.outs.values():
             out.abort()
-            folder = out.sink.path.parent
+            folder = out.path.parent
             for d in (folder, folder.parent):
                 try:
                     d.rmdir()

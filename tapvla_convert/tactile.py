@@ -26,6 +26,7 @@ flow study and the tests compare the dense flow with on real GelSight video.
 
 from __future__ import annotations
 
+import functools
 import operator
 import threading
 from collections.abc import Sequence
@@ -36,7 +37,7 @@ import numpy as np
 
 from .config import FlowParams, GripperConfig, TactileConfig
 from .errors import ConfigError
-from .geometry.sensor import mean_pool
+from .geometry.sensor import mean_pool, pool_cells
 
 METHODS = ("farneback", "farneback_half", "dis")
 CHANNEL_ORDERS = ("rgb", "bgr")
@@ -133,6 +134,19 @@ def _check_pair(base_gray: np.ndarray, current_gray: np.ndarray) -> tuple[np.nda
     return np.ascontiguousarray(base), np.ascontiguousarray(current)
 
 
+def _small_flow(base: np.ndarray, current: np.ndarray, flow: FlowParams, scale: float) -> np.ndarray:
+    """The flow at ``scale`` (< 1), its vectors in full-size pixels: ``(hs, ws, 2)`` float32."""
+    h, w = base.shape
+    ws, hs = max(1, round(w * scale)), max(1, round(h * scale))
+    small = _flow_at_scale(
+        cv2.resize(base, (ws, hs), interpolation=cv2.INTER_AREA), cv2.resize(current, (ws, hs), interpolation=cv2.INTER_AREA), flow
+    )
+    # Scale the vectors on the small field: numpy broadcasting over a last axis of 2 is slow on the full one.
+    small[..., 0] *= np.float32(w / ws)
+    small[..., 1] *= np.float32(h / hs)
+    return small
+
+
 def shear_field(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowParams) -> np.ndarray:
     """Dense displacement ``(H, W, 2)`` float32 in pixels, (du, dv), from ``base_gray`` to ``current_gray``.
 
@@ -149,19 +163,41 @@ def shear_field(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowParam
         return np.zeros((h, w, 2), dtype=np.float32)
     if scale == 1.0:
         return _flow_at_scale(base, current, flow)
-    ws, hs = max(1, round(w * scale)), max(1, round(h * scale))
-    small = _flow_at_scale(
-        cv2.resize(base, (ws, hs), interpolation=cv2.INTER_AREA), cv2.resize(current, (ws, hs), interpolation=cv2.INTER_AREA), flow
-    )
-    # Scale the vectors on the small field: numpy broadcasting over a last axis of 2 is slow on the full one.
-    small[..., 0] *= np.float32(w / ws)
-    small[..., 1] *= np.float32(h / hs)
-    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(_small_flow(base, current, flow, scale), (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def pooled_shear(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowParams, rows: int, cols: int) -> np.ndarray:
-    """:func:`shear_field` mean-pooled to ``(rows, cols, 2)`` float32 (pixels; partial cells averaged over their pixels)."""
-    return mean_pool(shear_field(base_gray, current_gray, flow), rows, cols).astype(np.float32)
+    """:func:`shear_field` mean-pooled to ``(rows, cols, 2)`` float32 (pixels; partial cells averaged over their pixels).
+
+    At ``scale < 1`` the full-size field is not made: upsampling and pooling are both linear
+    and separable, so together they are one small matrix per axis (:func:`_upsample_pool`)
+    applied to the small field, 20x faster than upsampling 320x240 vectors (0.34 ms) and
+    pooling them, and the same to ~1e-7 px.
+    """
+    base, current = _check_pair(base_gray, current_gray)
+    scale = flow_scale(flow)
+    if scale == 1.0 or base is current or np.array_equal(base, current):
+        return mean_pool(shear_field(base, current, flow), rows, cols).astype(np.float32)
+    small = _small_flow(base, current, flow, scale)
+    (h, w), (hs, ws) = base.shape, small.shape[:2]
+    a_v, a_u_t = _upsample_pool(hs, h, rows), _upsample_pool(ws, w, cols).T
+    # (rows, hs) @ (hs, ws * 2): pooled down the rows, both components at once; then across the columns.
+    t = (a_v @ small.reshape(hs, ws * 2).astype(np.float64)).reshape(rows, ws, 2)
+    return (t.transpose(0, 2, 1) @ a_u_t).transpose(0, 2, 1).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=32)
+def _upsample_pool(small: int, full: int, cells: int) -> np.ndarray:
+    """``(cells, small)``: OpenCV's bilinear upsampling of one axis from ``small`` to ``full`` pixels followed by
+    the mean over each pooling cell of :func:`~.geometry.sensor.mean_pool` (read off by resizing an identity)."""
+    up_t = cv2.resize(np.eye(small, dtype=np.float32), (full, small), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+    edges = pool_cells(full, cells)
+    pool = np.zeros((cells, full))
+    for i in range(cells):
+        pool[i, edges[i]:edges[i + 1]] = 1.0 / (edges[i + 1] - edges[i])
+    out = pool @ up_t.T
+    out.flags.writeable = False
+    return out
 
 
 # --------------------------------------------------------------------------- base reset

@@ -16,10 +16,12 @@ from mcap.writer import IndexType
 from mcap.writer import Writer as McapWriter
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Rosbag2Writer
-from rosbags.typesys import get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from tapvla_convert.errors import RecordingError
+from tapvla_convert.sources.base import first_field_is_header
+from tapvla_convert.sources.mcap_source import header_layout_of_msg
 from tapvla_convert.msgs import msg_dir
 from tapvla_convert.sources import (
     McapRecording,
@@ -377,6 +379,23 @@ def test_unsupported_and_corrupt_images_are_refused(tmp_path: Path) -> None:
             decode_image(msgs["/tiff/compressed"], where("/tiff/compressed"))
         with pytest.raises(RecordingError, match="not a sensor_msgs/CompressedImage"):
             compressed_bytes(msgs["/padded"])
+
+
+def test_the_header_layout_read_off_a_definition_agrees_with_the_type_store() -> None:
+    """MCAP reading decides from the definition's text whether stamps can be read without decoding; for every
+    stock ROS 2 type it must say what rosbags' parsed definition says (or defer to it)."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    checked = 0
+    for name in store.fielddefs:
+        text, _ = store.generate_msgdef(name, ros_version=2)
+        layout = header_layout_of_msg(text)
+        if layout is not None:
+            assert layout == first_field_is_header(store, name), name
+            checked += 1
+    assert checked > 100
+    assert header_layout_of_msg("# c\nuint8 DEBUG=1\nstd_msgs/Header header # h\nint32 x 5\n") is True
+    assert header_layout_of_msg("int32 x\nstd_msgs/Header header\n") is None  # a header, but not first: decode
+    assert header_layout_of_msg("float64 data\n") is False
 
 
 def test_decode_helpers_on_plain_objects() -> None:

@@ -157,7 +157,15 @@ def test_pooled_shear_shape_and_partial_cells() -> None:
     flow = FlowParams()
     pooled = pooled_shear(base, current, flow, ROWS, COLS)
     assert pooled.shape == (ROWS, COLS, 2) and pooled.dtype == np.float32
-    assert np.array_equal(pooled, mean_pool(shear_field(base, current, flow), ROWS, COLS).astype(np.float32))
+    # Pooled straight from the small field (one matrix per axis): the mean of the upsampled dense field (to the
+    # float32 rounding of OpenCV's block mean over the dense field: 2e-6 px over one 320x240 cell).
+    for f in (flow, HALF, FlowParams(scale=0.3), FlowParams(method="dis")):
+        for rows, cols in ((ROWS, COLS), (7, 9), (1, 1)):
+            dense = mean_pool(shear_field(base, current, f), rows, cols)
+            np.testing.assert_allclose(pooled_shear(base, current, f, rows, cols), dense, rtol=0, atol=1e-5)
+    crop_b, crop_c = base[:233, :301], current[:233, :301]  # sizes the scale does not divide
+    np.testing.assert_allclose(pooled_shear(crop_b, crop_c, flow, ROWS, COLS),
+                               mean_pool(shear_field(crop_b, crop_c, flow), ROWS, COLS), rtol=0, atol=1e-5)
     odd = pooled_shear(base, current, flow, 7, 9)  # 240 / 7, 320 / 9: cells differ by a pixel
     assert odd.shape == (7, 9, 2)
     field = shear_field(base, current, flow)

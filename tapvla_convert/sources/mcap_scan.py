@@ -101,7 +101,9 @@ def parse_message(body: memoryview, offset: int) -> Message:
     if len(body) < _MESSAGE_HEAD.size:
         raise McapDamage(offset, f"message record of {len(body)} bytes is shorter than its {_MESSAGE_HEAD.size}-byte header")
     channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body, 0)
-    return Message(channel_id=channel_id, log_time=log_time, data=bytes(body[_MESSAGE_HEAD.size :]),
+    # ``data`` is a view into the record (the chunk's decompressed bytes): copied only when decoded,
+    # not for the many messages read for their header stamp or passed over (a quarter of ingest's reading).
+    return Message(channel_id=channel_id, log_time=log_time, data=body[_MESSAGE_HEAD.size :],  # type: ignore[arg-type]
                    publish_time=publish_time, sequence=sequence)
 
 

@@ -338,6 +338,11 @@ class McapRecording(RecordingBase):
         return _Decoder(name, fn, header, "mcap_ros2")
 
     def _header_layout(self, name: str, text: str) -> bool | None:
+        # The definition's own first field, read off its text; the type stores (whose first use costs a
+        # tenth of a second of imports) only for a definition this does not read.
+        layout = header_layout_of_msg(text)
+        if layout is not None or not text.strip():
+            return layout
         try:
             store = get_typestore(Stores.EMPTY)
             store.register(get_types_from_msg(text, name))
@@ -393,8 +398,9 @@ class McapRecording(RecordingBase):
         return _Decoder(name, _cdr(store, name), first_field_is_header(store, name), "rosbags")
 
     def _decode(self, channel: Channel, dec: _Decoder, message: McapMessage) -> tuple[_Decoder, object]:
+        data = bytes(message.data)  # a view into its chunk (mcap_scan.parse_message); the decoders want bytes
         try:
-            return dec, dec.decode(message.data)
+            return dec, dec.decode(data)
         except Exception as exc:
             where = f"{self.path}: topic {channel.topic}: message at log time {message.log_time} ns"
             if dec.via == "mcap_ros2":
@@ -402,7 +408,7 @@ class McapRecording(RecordingBase):
                 text = schema.data.decode("utf-8", errors="replace")
                 fallback = self._rosbags_decoder(where, dec.msgtype, text, idl=False)
                 try:
-                    msg = fallback.decode(message.data)
+                    msg = fallback.decode(data)
                 except Exception as exc2:
                     raise RecordingError(f"{where} cannot be decoded as {dec.msgtype}: {_first_line(exc2)}") from None
                 self._decoders[channel.id] = self._by_schema[channel.schema_id] = fallback
@@ -499,6 +505,29 @@ class McapRecording(RecordingBase):
 
     def close(self) -> None:
         self._stream.close()
+
+
+_HEADER_TYPES = ("std_msgs/Header", "std_msgs/msg/Header", "Header")
+
+
+def header_layout_of_msg(text: str) -> bool | None:
+    """Whether a ``ros2msg`` definition's first field is a std_msgs/Header (``True``), it has none
+    (``False``), or ``None``: a header elsewhere, or a text this does not read."""
+    main = text.split("\n=====", 1)[0]
+    fields = []
+    for line in main.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) < 2 or "=" in parts[1] or (len(parts) > 2 and parts[2].startswith("=")):
+            continue  # a constant (``uint8 DEBUG=1``) is not a field
+        fields.append((parts[0], parts[1]))
+    if not fields:
+        return None
+    if fields[0] == (fields[0][0], "header") and fields[0][0] in _HEADER_TYPES:
+        return True
+    return None if any(n == "header" for _, n in fields) else False
 
 
 def _cdr(store: Typestore, name: str) -> Callable[[bytes], object]:
