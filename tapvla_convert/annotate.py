@@ -24,7 +24,7 @@ from .errors import WorkspaceError
 from .geometry.calibration_io import Intrinsics
 from .geometry.rig import RigGeometry, rig_geometry
 from .stats import load_stats
-from .workspace import (Workspace, atomic_write_bytes, disk_full_message, is_disk_full, safe_name, file_digest,
+from .workspace import (Workspace, atomic_write_bytes, disk_full_message, file_digest, is_disk_full, safe_name,
                         sha256_json, write_parquet)
 
 STAGE = "annotate"

@@ -31,15 +31,15 @@ from . import __version__
 from .config import RigConfig, StreamSource, ros2_type
 from .episode_files import ImageOut, ShearTrack, check_size, image_row
 from .errors import RecordingError, TapvlaError
-from .onepass import OnePass
 from .geometry.calibration_io import intrinsics_from_camera_info_msg
+from .onepass import OnePass
 from .sources import open_recording
 from .sources.base import Stamp
 from .sources.decode import field_value
 from .sync import (Ordered, Selection, clock_jumps, common_span, fill_zero_stamps, frame_grid, order_messages, select,
                    take_at)
 from .tactile import ShearEstimator
-from .workspace import (Workspace, disk_full_message, is_disk_full, safe_name, file_digest, sha256_json,
+from .workspace import (Workspace, disk_full_message, file_digest, is_disk_full, safe_name, sha256_json,
                         write_parquet)
 
 STAGE = "ingest"

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import RigConfig
-from .episode_files import ImageOut, ShearTrack, SpeculationFailed, check_size, image_row
+from .episode_files import ImageOut, ShearTrack, check_size, image_row
 from .errors import TapvlaError
 from .sources.base import Message
 from .sync import select, take_at
@@ -288,5 +288,3 @@ class OnePass:
         """The episode's image writers and shear tracks, keyed as the two-pass ingest keys them (episode 0)."""
         return {(name, 0): out for name, out in self.outs.items()}, {(name, 0): tr for name, tr in self.tracks.items()}
 
-
-__all__ = ["OnePass", "SpeculationFailed"]

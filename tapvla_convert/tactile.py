@@ -176,8 +176,10 @@ def pooled_shear(base_gray: np.ndarray, current_gray: np.ndarray, flow: FlowPara
     """
     base, current = _check_pair(base_gray, current_gray)
     scale = flow_scale(flow)
-    if scale == 1.0 or base is current or np.array_equal(base, current):
-        return mean_pool(shear_field(base, current, flow), rows, cols).astype(np.float32)
+    if base is current or np.array_equal(base, current):
+        return np.zeros((rows, cols, 2), dtype=np.float32)  # as shear_field: identical images, exactly no shear
+    if scale == 1.0:
+        return mean_pool(_flow_at_scale(base, current, flow), rows, cols).astype(np.float32)
     small = _small_flow(base, current, flow, scale)
     (h, w), (hs, ws) = base.shape, small.shape[:2]
     a_v, a_u_t = _upsample_pool(hs, h, rows), _upsample_pool(ws, w, cols).T

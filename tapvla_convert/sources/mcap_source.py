@@ -525,7 +525,7 @@ def header_layout_of_msg(text: str) -> bool | None:
         fields.append((parts[0], parts[1]))
     if not fields:
         return None
-    if fields[0] == (fields[0][0], "header") and fields[0][0] in _HEADER_TYPES:
+    if fields[0][1] == "header" and fields[0][0] in _HEADER_TYPES:
         return True
     return None if any(n == "header" for _, n in fields) else False
 
