@@ -28,12 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tapvla_convert.annotation import Scale, lift_all, view_segments  # noqa: E402
+from tapvla_convert.annotate.drawing import Scale, lift_all, view_segments  # noqa: E402
 from tapvla_convert.config import FlowParams, RigConfig, load_rig  # noqa: E402
 from tapvla_convert.geometry.calibration_io import Intrinsics, read_camera_info_yaml  # noqa: E402
-from tapvla_convert.geometry.rig import rig_geometry  # noqa: E402
-from tapvla_convert.online import TactileAnnotator  # noqa: E402
-from tapvla_convert.resources import data_dir  # noqa: E402
+from tapvla_convert.rig import rig_geometry  # noqa: E402
+from tapvla_convert.annotate.online import TactileAnnotator  # noqa: E402
+from tapvla_convert.util.resources import data_dir  # noqa: E402
 from tapvla_convert.stats import Stats, TaskStats  # noqa: E402
 from tapvla_convert.synth import default_rig_path  # noqa: E402
 from tapvla_convert.synth.contact import ContactLoad, displacement_px  # noqa: E402

@@ -137,7 +137,7 @@ def dump_frames(ws_root: Path, dest: Path) -> dict:
     import numpy as np
 
     from tapvla_convert.config import load_rig
-    from tapvla_convert.export import _action_names
+    from tapvla_convert.export.dataset import _action_names
     from tapvla_convert.export.frames import episode_images, views_for
     from tapvla_convert.stats import load_stats
     from tapvla_convert.workspace import Workspace

@@ -25,7 +25,7 @@ import torch  # noqa: E402
 
 import franka_dh  # noqa: E402
 from tapvla_convert.geometry.kinematics import load_kinematics  # noqa: E402
-from tapvla_convert.resources import data_dir  # noqa: E402
+from tapvla_convert.util.resources import data_dir  # noqa: E402
 
 
 def _median_seconds(fn: Callable[[], object], repeats: int) -> float:

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import click
 
-from . import __version__
-from .errors import ExportError, RecordingError, TapvlaError, WorkspaceError
+from tapvla_convert import __version__
+from tapvla_convert.errors import ExportError, RecordingError, TapvlaError, WorkspaceError
 
 
 class _Group(click.Group):
@@ -81,8 +81,8 @@ def _executor_options(fn):  # type: ignore[no-untyped-def]
 def synth(out: Path, tasks: tuple[str, ...], variants: tuple[str, ...], episodes: int, fmt: str, seed: int,
           rig_path: Path | None, time_scale: float, franka_state: bool, intrinsics: tuple[str, ...], sheet: Path | None) -> None:
     """Record synthetic demonstrations of the paper's tasks, with ground truth beside each file."""
-    from .synth import TASKS, synthesize
-    from .synth.sheet import contact_sheet
+    from tapvla_convert.synth import TASKS, synthesize
+    from tapvla_convert.synth.sheet import contact_sheet
 
     def report(s) -> None:  # type: ignore[no-untyped-def]
         n = sum(s.messages.values())
@@ -111,8 +111,8 @@ def synth(out: Path, tasks: tuple[str, ...], variants: tuple[str, ...], episodes
 @click.option("--strict", is_flag=True, help="Fail on a damaged recording instead of reporting what can be recovered.")
 def inspect(recordings: tuple[Path, ...], scaffold: Path | None, strict: bool) -> None:
     """Topics, types, counts, rates, stamp offsets and gaps of recordings (.mcap, .bag, .db3, rosbag2 folders)."""
-    from .ingest import iter_recordings
-    from .inspect import format_report, inspect_recording, scaffold_config, write_scaffold
+    from tapvla_convert.ingest import iter_recordings
+    from tapvla_convert.inspect import format_report, inspect_recording, scaffold_config, write_scaffold
 
     reports = []
     for path in iter_recordings(list(recordings)):
@@ -140,10 +140,10 @@ def ingest(recordings: tuple[Path, ...], rig_path: Path, ws_root: Path, workers:
     """Recordings -> synchronised episodes with tactile shear fields, in the workspace."""
     from tqdm import tqdm
 
-    from .config import load_rig
-    from .ingest import ingest_job, iter_recordings, preflight, recording_ids
-    from .run import make_executor, run_units
-    from .workspace import Workspace
+    from tapvla_convert.config import load_rig
+    from tapvla_convert.ingest import ingest_job, iter_recordings, preflight, recording_ids
+    from tapvla_convert.run import make_executor, run_units
+    from tapvla_convert.workspace import Workspace
 
     executor = make_executor(executor_kind, workers, address, threads)
     cfg = load_rig(rig_path)
@@ -180,7 +180,7 @@ def ingest(recordings: tuple[Path, ...], rig_path: Path, ws_root: Path, workers:
 def stats(ws_root: Path, exclude: tuple[str, ...], holdout_fraction: float, percentile: float | None,
           clip_factor: float | None) -> None:
     """Per task: the 95th percentile of pooled shear magnitudes, alpha and clip -> stats.json, histograms."""
-    from .stats import format_table, run_stats
+    from tapvla_convert.stats import format_table, run_stats
 
     result, paths = run_stats(ws_root, exclude=exclude, holdout_fraction=holdout_fraction, percentile=percentile,
                               clip_factor=clip_factor)
@@ -201,9 +201,9 @@ def annotate(ws_root: Path, workers: int, executor_kind: str, address: str | Non
     """Project every frame's shear vectors into every camera; store the segments; preview sheets."""
     from tqdm import tqdm
 
-    from .annotate import annotate_job
-    from .run import make_executor, run_units
-    from .workspace import Workspace
+    from tapvla_convert.annotate import annotate_job
+    from tapvla_convert.run import make_executor, run_units
+    from tapvla_convert.workspace import Workspace
 
     executor = make_executor(executor_kind, workers, address, threads)
     ws = Workspace.open(ws_root)
@@ -262,9 +262,9 @@ def export(ws_roots: tuple[Path, ...], out: Path, fmt: str, variant: str, resize
            codec: str, crf: int, overwrite: bool, workers: int, executor_kind: str, address: str | None,
            threads: int | None) -> None:
     """Workspace -> LeRobot dataset (v3.0 or v2.1), the annotated views encoded once."""
-    from .export import export_dataset
-    from .export.video import VideoSettings
-    from .run import make_executor
+    from tapvla_convert.export import export_dataset
+    from tapvla_convert.export.video import VideoSettings
+    from tapvla_convert.run import make_executor
 
     executor = make_executor(executor_kind, workers, address, threads)
     names = {}
@@ -286,7 +286,7 @@ def export(ws_roots: tuple[Path, ...], out: Path, fmt: str, variant: str, resize
 @click.argument("dataset", type=click.Path(path_type=Path, file_okay=False, exists=True))
 def validate(dataset: Path) -> None:
     """Check a LeRobot dataset without torch: schema, counts, timestamps, every video, stats."""
-    from .export.validate import validate as check
+    from tapvla_convert.export.validate import validate as check
 
     report = check(dataset)
     click.echo(report.text())

@@ -23,8 +23,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
-from .errors import ConfigError
-from .threads import limit_threads, per_worker
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.util.threads import limit_threads, per_worker
 
 EXECUTORS = ("local", "ray")
 

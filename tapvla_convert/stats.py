@@ -52,11 +52,11 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from jsonschema.exceptions import best_match
 
-from . import __version__
-from .config import AnnotationConfig, RigConfig, format_path, load_rig
-from .errors import ConfigError, TapvlaError, WorkspaceError
-from .resources import data_dir
-from .workspace import Workspace, atomic_write_bytes, atomic_write_json, disk_full_message, is_disk_full, safe_name
+from tapvla_convert import __version__
+from tapvla_convert.config import AnnotationConfig, RigConfig, format_path, load_rig
+from tapvla_convert.errors import ConfigError, TapvlaError, WorkspaceError
+from tapvla_convert.util.resources import data_dir
+from tapvla_convert.workspace import Workspace, atomic_write_bytes, atomic_write_json, disk_full_message, is_disk_full, safe_name
 
 STAGE = "stats"
 STATS_FILE = "stats.json"

@@ -40,10 +40,10 @@ import pyarrow.parquet as pq
 import xxhash
 import yaml
 
-from . import __version__
-from .config import RigConfig
-from .errors import WorkspaceError
-from .resources import PKG_PREFIX, resolve_path
+from tapvla_convert import __version__
+from tapvla_convert.config import RigConfig
+from tapvla_convert.errors import WorkspaceError
+from tapvla_convert.util.resources import PKG_PREFIX, resolve_path
 
 FORMAT_VERSION = 1
 _TMP_PREFIX = ".tmp-"

@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from tapvla_convert.annotate import geometry_for, read_segments
-from tapvla_convert.annotation import (
+from tapvla_convert.annotate.drawing import (
     FrameSegments,
     Scale,
     clip_to_image,
@@ -23,7 +23,7 @@ from tapvla_convert.annotation import (
 )
 from tapvla_convert.cli import main
 from tapvla_convert.config import load_rig
-from tapvla_convert.online import TactileAnnotator
+from tapvla_convert.annotate.online import TactileAnnotator
 from tapvla_convert.stats import load_stats
 from tapvla_convert.synth import default_rig_path, synthesize
 from tapvla_convert.synth.truth import GroundTruth

@@ -10,7 +10,7 @@ from tapvla_convert.errors import CalibrationError
 from tapvla_convert.geometry.calibration_io import read_camera_info_yaml
 from tapvla_convert.geometry.camera import CameraModel
 from tapvla_convert.geometry.transforms import invert_transform, make_transform, quat_to_matrix
-from tapvla_convert.resources import data_dir
+from tapvla_convert.util.resources import data_dir
 
 K = np.array([[615.2, 0.0, 322.4], [0.0, 615.0, 238.1], [0.0, 0.0, 1.0]])
 D5 = np.array([0.0905, -0.2010, 0.0004, -0.0008, 0.0870])

@@ -29,7 +29,7 @@ from tapvla_convert.geometry.transforms import (
     quat_to_matrix,
     transform_points,
 )
-from tapvla_convert.resources import data_dir
+from tapvla_convert.util.resources import data_dir
 
 EXAMPLE = data_dir("examples") / "paper_rig.yaml"
 H = 0.7071067811865476

@@ -486,7 +486,7 @@ def test_a_create_killed_before_workspace_json_is_finished_by_the_rerun(tmp_path
 def test_an_export_killed_mid_swap_gets_its_old_dataset_back(tmp_path: Path) -> None:
     """Killed between moving the old dataset aside and moving the new one in: the next export puts
     the old one back first (never neither), and drops the dead run's temporary folder."""
-    from tapvla_convert.export import _remove_abandoned
+    from tapvla_convert.export.dataset import _remove_abandoned
 
     out = tmp_path / "ds"
     dead = _dead_pid()

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tapvla_convert.config import FlowParams
-from tapvla_convert.episode_files import BATCH, ImageOut, ShearTrack, SpeculationFailed, image_compression
+from tapvla_convert.ingest.episode_files import BATCH, ImageOut, ShearTrack, SpeculationFailed, image_compression
 from tapvla_convert.errors import RecordingError
 from tapvla_convert.tactile import ShearEstimator
 

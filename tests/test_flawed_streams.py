@@ -28,10 +28,10 @@ from tapvla_convert.annotate import read_segments
 from tapvla_convert.cli import main
 from tapvla_convert.config import load_rig
 from tapvla_convert.inspect import format_report, inspect_recording
-from tapvla_convert.resources import data_dir
+from tapvla_convert.util.resources import data_dir
 from tapvla_convert.stats import _episode_magnitudes
 from tapvla_convert.synth import default_rig_path
-from tapvla_convert.sync import clock_jumps, fill_zero_stamps, order_messages
+from tapvla_convert.ingest.sync import clock_jumps, fill_zero_stamps, order_messages
 from tapvla_convert.synth.writers import open_recording as open_bag
 from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.workspace import Workspace

@@ -12,7 +12,7 @@ import yourdfpy
 import franka_dh  # tests/ helper (pytest puts the test folder on sys.path)
 from tapvla_convert.errors import CalibrationError
 from tapvla_convert.geometry.kinematics import RobotKinematics, load_kinematics
-from tapvla_convert.resources import data_dir
+from tapvla_convert.util.resources import data_dir
 
 ARM = [f"panda_joint{i}" for i in range(1, 8)]
 TOL = 1e-6

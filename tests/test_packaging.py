@@ -37,7 +37,7 @@ def test_installed_wheel_records_without_the_source_tree(wheel: Path, tmp_path: 
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site), str(wheel)], check=True)
     env = {**os.environ, "PYTHONPATH": str(site)}
-    where = subprocess.run([sys.executable, "-c", "import tapvla_convert, tapvla_convert.resources as r; "
+    where = subprocess.run([sys.executable, "-c", "import tapvla_convert, tapvla_convert.util.resources as r; "
                             "print(tapvla_convert.__file__); print(r.data_dir('calibration'))"],
                            cwd=tmp_path, env=env, capture_output=True, text=True, check=True).stdout.split()
     assert all(p.startswith(str(site)) for p in where), where

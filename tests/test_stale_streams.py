@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from tapvla_convert.cli import main
 from tapvla_convert.geometry.calibration_io import read_camera_info_yaml
-from tapvla_convert.resources import data_dir
+from tapvla_convert.util.resources import data_dir
 from tapvla_convert.synth import default_rig_path
 from tapvla_convert.synth.gel import GelAppearance, render_gel
 from tapvla_convert.synth.writers import Messages, open_recording

@@ -14,7 +14,7 @@ import pytest
 
 from tapvla_convert.config import RigConfig, load_rig
 from tapvla_convert.errors import WorkspaceError
-from tapvla_convert.resources import data_dir
+from tapvla_convert.util.resources import data_dir
 from tapvla_convert.stats import (
     P95_FLOOR_PX,
     compute_stats,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tapvla_convert.errors import RecordingError
-from tapvla_convert.sync import common_span, frame_grid, select, stale_runs, take, take_at
+from tapvla_convert.ingest.sync import common_span, frame_grid, select, stale_runs, take, take_at
 
 MS = 1_000_000
 

@@ -18,12 +18,12 @@ from typing import Any, Callable
 import numpy as np
 import pyarrow as pa
 
-from ..config import RigConfig
-from ..errors import ExportError
-from ..workspace import Workspace, atomic_write_bytes
-from . import stats as fstats
-from .frames import View, episode_images
-from .video import VideoSettings, VideoWriter
+from tapvla_convert.config import RigConfig
+from tapvla_convert.errors import ExportError
+from tapvla_convert.workspace import Workspace, atomic_write_bytes
+from tapvla_convert.export import stats as fstats
+from tapvla_convert.export.frames import View, episode_images
+from tapvla_convert.export.video import VideoSettings, VideoWriter
 
 DEFAULT_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 INT_COLUMNS = DEFAULT_COLUMNS[1:]

@@ -21,11 +21,11 @@ from typing import Iterator
 
 import numpy as np
 
-from ..annotate import read_segments
-from ..annotation import FrameSegments, colormap_lut, draw_at_size
-from ..config import RigConfig
-from ..errors import ExportError
-from ..workspace import Workspace
+from tapvla_convert.annotate import read_segments
+from tapvla_convert.annotate.drawing import FrameSegments, colormap_lut, draw_at_size
+from tapvla_convert.config import RigConfig
+from tapvla_convert.errors import ExportError
+from tapvla_convert.workspace import Workspace
 
 VARIANTS = ("tap", "vision", "tap+clean", "tactile-views", "tactile-features")
 

@@ -33,12 +33,12 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from ..config import RigConfig
-from ..workspace import Workspace, atomic_write_bytes
-from . import stats as fstats
-from .common import HF_LIST_V3, EncodedEpisode, WriterBase, data_table, episode_columns, numeric_stats, write_json
-from .frames import View
-from .video import VideoSettings
+from tapvla_convert.config import RigConfig
+from tapvla_convert.workspace import Workspace, atomic_write_bytes
+from tapvla_convert.export import stats as fstats
+from tapvla_convert.export.common import HF_LIST_V3, EncodedEpisode, WriterBase, data_table, episode_columns, numeric_stats, write_json
+from tapvla_convert.export.frames import View
+from tapvla_convert.export.video import VideoSettings
 
 CODEBASE_VERSION = "v2.1"
 DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"

@@ -24,13 +24,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .. import __version__
-from ..config import RigConfig
-from ..errors import ExportError
-from ..workspace import Workspace
-from .common import HF_LIST_V4, EncodedEpisode, WriterBase, data_table, episode_columns, numeric_stats, write_json
-from .frames import View
-from .video import VideoConcat, VideoSettings
+from tapvla_convert import __version__
+from tapvla_convert.config import RigConfig
+from tapvla_convert.errors import ExportError
+from tapvla_convert.workspace import Workspace
+from tapvla_convert.export.common import HF_LIST_V4, EncodedEpisode, WriterBase, data_table, episode_columns, numeric_stats, write_json
+from tapvla_convert.export.frames import View
+from tapvla_convert.export.video import VideoConcat, VideoSettings
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"

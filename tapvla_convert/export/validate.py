@@ -17,7 +17,7 @@ import av
 import numpy as np
 import pyarrow.parquet as pq
 
-from ..errors import ExportError
+from tapvla_convert.errors import ExportError
 
 STAT_KEYS = ("min", "max", "mean", "std", "count")
 QUANTILE_KEYS = ("q01", "q10", "q50", "q90", "q99")

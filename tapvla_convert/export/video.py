@@ -15,8 +15,8 @@ from pathlib import Path
 import av
 import numpy as np
 
-from ..errors import ExportError
-from ..threads import thread_budget
+from tapvla_convert.errors import ExportError
+from tapvla_convert.util.threads import thread_budget
 
 CODECS = {"av1": "libsvtav1", "h264": "libx264"}
 os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration per file otherwise

@@ -47,9 +47,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CalibrationError
-from ..yamlfile import read_yaml
-from .transforms import camera_link_to_optical, make_transform, normalize_quaternion
+from tapvla_convert.errors import CalibrationError
+from tapvla_convert.util.yamlfile import read_yaml
+from tapvla_convert.geometry.transforms import camera_link_to_optical, make_transform, normalize_quaternion
 
 #: Distortion models we can project with, and how many coefficients each takes.
 DISTORTION_COEFFS = {"plumb_bob": 5, "rational_polynomial": 8}
@@ -91,7 +91,7 @@ class Intrinsics:
 
     def camera_model(self) -> Any:
         """The projecting ``geometry.camera.CameraModel`` of these intrinsics."""
-        from .camera import CameraModel  # late: keeps file reading free of OpenCV
+        from tapvla_convert.geometry.camera import CameraModel  # late: keeps file reading free of OpenCV
 
         return CameraModel(width=self.width, height=self.height, K=self.K, D=self.D, model=self.model)
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..errors import CalibrationError
-from .transforms import invert_transform
+from tapvla_convert.errors import CalibrationError
+from tapvla_convert.geometry.transforms import invert_transform
 
 #: Points closer than this along the optical axis are treated as behind the camera.
 MIN_DEPTH_M = 1e-3

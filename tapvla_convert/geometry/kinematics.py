@@ -28,8 +28,8 @@ from pytorch_kinematics.chain import Chain
 from pytorch_kinematics.frame import Frame, Joint, Link
 from pytorch_kinematics.transforms import Transform3d
 
-from ..errors import CalibrationError
-from .transforms import invert_transform
+from tapvla_convert.errors import CalibrationError
+from tapvla_convert.geometry.transforms import invert_transform
 
 _DTYPE = torch.float64
 _MOVABLE = ("revolute", "continuous", "prismatic")

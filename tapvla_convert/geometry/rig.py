@@ -1,6 +1,6 @@
 """The rig's geometry in one place: kinematics, camera mounts and tactile sensor frames.
 
-Built from a validated rig config. Camera poses are world poses of optical frames:
+Pure geometry, built from a validated rig config by :func:`tapvla_convert.rig.rig_geometry`. Camera poses are world poses of optical frames:
 fixed cameras have a constant ``T_world_cam``; a camera attached to a link (the wrist
 camera) is ``FK(link) @ T_link_cam``. Sensor poses are ``FK(finger link) @ T_link_sensor``.
 """
@@ -9,18 +9,15 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import ConfigError
-from .calibration_io import Intrinsics
-from .camera import CameraModel
-from .sensor import SensorPlane, cell_centres_px
+from tapvla_convert.geometry.camera import CameraModel
+from tapvla_convert.geometry.sensor import SensorPlane, cell_centres_px
 
 if TYPE_CHECKING:
-    from ..config import RigConfig
-    from .kinematics import RobotKinematics
+    from tapvla_convert.geometry.kinematics import RobotKinematics
 
 
 @dataclass(frozen=True)
@@ -98,21 +95,3 @@ def project_sensor_points(camera: MountedCamera, T_world_cam: np.ndarray, T_worl
         pts = np.broadcast_to(pts, (T_world_sensor.shape[0],) + pts.shape)
     world = np.einsum("nij,npj->npi", T_world_sensor[:, :3, :3], pts) + T_world_sensor[:, None, :3, 3]
     return camera.model.project_world(world, T_world_cam[:, None])
-
-
-def rig_geometry(cfg: RigConfig, camera_info: Mapping[str, Intrinsics] | None = None) -> RigGeometry:
-    """The geometry of a configured rig. ``camera_info`` supplies the intrinsics of cameras
-    whose config reads them from a CameraInfo topic (keyed by camera name)."""
-    from .kinematics import RobotKinematics  # torch: imported by the stages that run FK, not by export's drawing
-
-    kin = RobotKinematics(cfg.robot.urdf, cfg.robot.arm_joints, base_link=cfg.robot.base_frame,
-                          finger_joint=cfg.robot.finger_joint, finger_joint_per_width=cfg.robot.finger_joint_per_width)
-    cameras = []
-    for cam in cfg.cameras:
-        intr = cam.intrinsics or (camera_info or {}).get(cam.name)
-        if intr is None:
-            raise ConfigError(f"{cfg.source}: camera '{cam.name}' reads its intrinsics from topic "
-                              f"{cam.camera_info_topic}, and none were given")
-        cameras.append(MountedCamera(cam.name, intr.camera_model(), cam.mount.parent, np.asarray(cam.mount.T_parent_child)))
-    sensors = [TactileSensor(t.name, t.link, t.T_link_sensor, t.plane, t.grid_rows, t.grid_cols) for t in cfg.tactile]
-    return RigGeometry(kin, cfg.robot.base_frame, cameras, sensors)

@@ -12,7 +12,7 @@ from pathlib import Path
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.store import Typestore
 
-from ..errors import RecordingError
+from tapvla_convert.errors import RecordingError
 
 _DIR = Path(__file__).resolve().parent
 

@@ -16,9 +16,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..errors import RecordingError
-from .base import METADATA_RECORD, METADATA_TOPIC, MergedRecording, Message, Recording, Stamp, TopicInfo
-from .decode import (
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.sources.base import METADATA_RECORD, METADATA_TOPIC, MergedRecording, Message, Recording, Stamp, TopicInfo
+from tapvla_convert.sources.decode import (
     compressed_bytes,
     compressed_format,
     decode_image,
@@ -27,8 +27,8 @@ from .decode import (
     is_raw_image,
     stamp_of,
 )
-from .mcap_source import MCAP_MAGIC, McapRecording
-from .rosbags_source import ROS1_MAGIC, SQLITE_MAGIC, RosbagsRecording, rosbag2_files
+from tapvla_convert.sources.mcap_source import MCAP_MAGIC, McapRecording
+from tapvla_convert.sources.rosbags_source import ROS1_MAGIC, SQLITE_MAGIC, RosbagsRecording, rosbag2_files
 
 __all__ = [
     "METADATA_RECORD",

@@ -23,7 +23,7 @@ from rosbags.interfaces import Connection, ConnectionExtRosbag1, MessageDefiniti
 from rosbags.rosbag1.reader import Chunk, ChunkInfo, IndexData, Reader, decompressors, normalize
 from rosbags.typesys.msg import normalize_msgtype
 
-from .unpack import MAX_CHUNK_BYTES, decompress
+from tapvla_convert.sources.unpack import MAX_CHUNK_BYTES, decompress
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSGDATA, OP_BAGHEADER, OP_IDXDATA, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7

@@ -25,8 +25,8 @@ from rosbags.typesys.base import Nodetype
 from rosbags.typesys.msg import normalize_msgtype
 from rosbags.typesys.store import Typestore
 
-from ..errors import RecordingError
-from ..msgs import register_custom_types
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.msgs import register_custom_types
 
 #: Topic that carries the recording's metadata as JSON (std_msgs/String), in every format.
 METADATA_TOPIC = "/tapvla/metadata"

@@ -25,8 +25,8 @@ from numbers import Number
 import cv2
 import numpy as np
 
-from ..errors import RecordingError
-from ..image_size import encoded_size
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.util.image_size import encoded_size
 
 #: Raw image encodings we read: encoding -> (channels, channel order of the result's source).
 RAW_ENCODINGS: dict[str, tuple[int, str]] = {

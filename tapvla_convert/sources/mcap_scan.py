@@ -22,7 +22,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Message, Metadata, Schema
 
-from .unpack import MAX_CHUNK_BYTES, decompress
+from tapvla_convert.sources.unpack import MAX_CHUNK_BYTES, decompress
 
 MAGIC = b"\x89MCAP0\r\n"
 _OPCODE_LEN = struct.Struct("<BQ")

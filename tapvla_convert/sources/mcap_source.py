@@ -37,8 +37,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from ..errors import RecordingError
-from .base import (
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.sources.base import (
     METADATA_RECORD,
     Keep,
     Message,
@@ -55,9 +55,9 @@ from .base import (
     ros2_name,
     stock_store,
 )
-from .decode import stamp_of
-from .mcap_scan import BoundedFile, McapDamage, Scan, Span, merged, parse_record, read_at, records, scan_file
-from .unpack import MAX_CHUNK_BYTES
+from tapvla_convert.sources.decode import stamp_of
+from tapvla_convert.sources.mcap_scan import BoundedFile, McapDamage, Scan, Span, merged, parse_record, read_at, records, scan_file
+from tapvla_convert.sources.unpack import MAX_CHUNK_BYTES
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _IDL_SEPARATOR = "=" * 80 + "\n"

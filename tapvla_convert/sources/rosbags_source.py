@@ -27,8 +27,8 @@ from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.rosbag1 import Reader as Reader1
 from rosbags.typesys.store import Typestore
 
-from ..errors import RecordingError
-from .base import (
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.sources.base import (
     Keep,
     Message,
     RecordingBase,
@@ -42,8 +42,8 @@ from .base import (
     recovery_text,
     ros2_name,
 )
-from .bag_scan import BagDamage, ChunkError, RecoveringReader, guard_chunks
-from .decode import stamp_of
+from tapvla_convert.sources.bag_scan import BagDamage, ChunkError, RecoveringReader, guard_chunks
+from tapvla_convert.sources.decode import stamp_of
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"

@@ -15,13 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from ..config import RigConfig, load_rig, ros2_type
-from ..errors import ConfigError
-from ..geometry.calibration_io import Intrinsics, read_camera_info_yaml
-from ..geometry.rig import RigGeometry, rig_geometry
-from ..resources import data_dir
-from .recorder import CameraStream, Recorder, RecordingSummary, StreamSpec, SynthTopics, TactileStream
-from .scenario import TASKS
+from tapvla_convert.config import RigConfig, load_rig, ros2_type
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.geometry.calibration_io import Intrinsics, read_camera_info_yaml
+from tapvla_convert.geometry.rig import RigGeometry
+from tapvla_convert.rig import rig_geometry
+from tapvla_convert.util.resources import data_dir
+from tapvla_convert.synth.recorder import CameraStream, Recorder, RecordingSummary, StreamSpec, SynthTopics, TactileStream
+from tapvla_convert.synth.scenario import TASKS
 
 FORMATS = {"mcap": ".mcap", "bag": ".bag"}
 FRANKA_STATE_TOPIC = "/franka_state_controller/franka_states"

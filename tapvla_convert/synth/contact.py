@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..geometry.sensor import SensorPlane
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.geometry.sensor import SensorPlane
 
 # Below 1 with a margin so the inverse map's fixed-point iteration converges quickly.
 MAX_STRAIN = 0.9

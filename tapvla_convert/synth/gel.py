@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
-from .contact import MAX_STRAIN
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.synth.contact import MAX_STRAIN
 
 _CIRCLE_SAMPLES = 32  # samples of a dot's rim when bounding where it moves
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import TapvlaError
-from ..geometry.kinematics import RobotKinematics
+from tapvla_convert.errors import TapvlaError
+from tapvla_convert.geometry.kinematics import RobotKinematics
 
 
 def _rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -17,16 +17,16 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .. import __version__
-from ..geometry.rig import RigGeometry
-from ..geometry.sensor import mean_pool
-from ..geometry.transforms import matrix_to_quat
-from .contact import dense_displacement_px, displacement_px
-from .gel import GelAppearance, render_gel
-from .scenario import TCP_LINK, Plan, Scenario, plan_episode
-from .scene import CameraRenderer, table_texture
-from .truth import loads_to_rows, save_truth, truth_path
-from .writers import Messages, open_recording
+from tapvla_convert import __version__
+from tapvla_convert.geometry.rig import RigGeometry
+from tapvla_convert.geometry.sensor import mean_pool
+from tapvla_convert.geometry.transforms import matrix_to_quat
+from tapvla_convert.synth.contact import dense_displacement_px, displacement_px
+from tapvla_convert.synth.gel import GelAppearance, render_gel
+from tapvla_convert.synth.scenario import TCP_LINK, Plan, Scenario, plan_episode
+from tapvla_convert.synth.scene import CameraRenderer, table_texture
+from tapvla_convert.synth.truth import loads_to_rows, save_truth, truth_path
+from tapvla_convert.synth.writers import Messages, open_recording
 
 #: Recording wall-clock start: a fixed epoch, offset per seed (deterministic, realistic magnitudes).
 EPOCH_NS = 1_765_000_000_000_000_000

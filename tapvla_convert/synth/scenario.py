@@ -22,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..geometry.rig import RigGeometry
-from .contact import ContactLoad
-from .ik import solve_ik
-from .scene import Mesh, box_mesh, cylinder_mesh, quad_mesh, segment_cylinder
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.geometry.rig import RigGeometry
+from tapvla_convert.synth.contact import ContactLoad
+from tapvla_convert.synth.ik import solve_ik
+from tapvla_convert.synth.scene import Mesh, box_mesh, cylinder_mesh, quad_mesh, segment_cylinder
 
 GRAVITY = 9.81
 #: Gel compliance: tangential surface displacement per newton of shear force (GelSight-Mini-like).

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..geometry.camera import MIN_DEPTH_M, CameraModel
-from ..geometry.transforms import invert_transform
+from tapvla_convert.geometry.camera import MIN_DEPTH_M, CameraModel
+from tapvla_convert.geometry.transforms import invert_transform
 
 #: Table texture: metres covered by the texture and its resolution.
 TABLE_X = (-0.4, 1.2)

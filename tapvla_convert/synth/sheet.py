@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .recorder import RecordingSummary
+from tapvla_convert.synth.recorder import RecordingSummary
 
 ROW_HEIGHT = 240
 _FONT = cv2.FONT_HERSHEY_SIMPLEX

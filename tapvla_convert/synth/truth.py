@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import RecordingError
-from ..geometry.sensor import SensorPlane
-from .contact import ContactLoad, dense_displacement_px
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.geometry.sensor import SensorPlane
+from tapvla_convert.synth.contact import ContactLoad, dense_displacement_px
 
 SUFFIX = ".truth.npz"
 _EPOCH = (1980, 1, 1, 0, 0, 0)

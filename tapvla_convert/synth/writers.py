@@ -31,9 +31,9 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.msg import normalize_msgtype
 from rosbags.typesys.store import Typestore
 
-from .. import __version__
-from ..errors import RecordingError
-from ..msgs import register_custom_types
+from tapvla_convert import __version__
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.msgs import register_custom_types
 
 Format = Literal["mcap", "bag"]
 Encoding = Literal["rgb8", "bgr8", "mono8"]

@@ -14,13 +14,13 @@ import lz4.block
 import numpy as np
 import pyarrow as pa
 
-from .config import ros2_type
-from .errors import RecordingError
-from .image_size import encoded_size
-from .sources.base import Message
-from .sources.decode import MAX_IMAGE_PIXELS, compressed_bytes, compressed_format, decode_image
-from .tactile import ShearEstimator
-from .workspace import ParquetSink
+from tapvla_convert.config import ros2_type
+from tapvla_convert.errors import RecordingError
+from tapvla_convert.util.image_size import encoded_size
+from tapvla_convert.sources.base import Message
+from tapvla_convert.sources.decode import MAX_IMAGE_PIXELS, compressed_bytes, compressed_format, decode_image
+from tapvla_convert.tactile import ShearEstimator
+from tapvla_convert.workspace import ParquetSink
 
 BATCH = 32  # image rows per parquet write (a row group)
 

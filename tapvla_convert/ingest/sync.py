@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import RecordingError
+from tapvla_convert.errors import RecordingError
 
 POLICIES = ("nearest", "hold", "interpolate", "corners")
 

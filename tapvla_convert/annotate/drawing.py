@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import ConfigError
-from .geometry.rig import MountedCamera, TactileSensor
-from .stats import Stats
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.geometry.rig import MountedCamera, TactileSensor
+from tapvla_convert.stats import Stats
 
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
 _COLORMAPS = {

@@ -7,7 +7,7 @@ from typing import Any
 
 import yaml
 
-from .errors import TapvlaError
+from tapvla_convert.errors import TapvlaError
 
 
 def read_yaml(path: Path, what: str, error: type[TapvlaError]) -> Any:

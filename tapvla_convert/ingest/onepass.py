@@ -2,7 +2,7 @@
 
 Ingest's plan (the frame grid, every stream's selection, the episodes) needs every stamp
 of the recording, so the images are read in a second pass once it is made (see
-:mod:`.ingest`). Reading a recording costs about as much as everything else ingest does
+:mod:`.recording`). Reading a recording costs about as much as everything else ingest does
 (most of it decompressing chunks), so for a recording without flaws the second read is
 avoided: while the first pass reads the stamps, this guesses the plan a clean recording
 has (one episode from the first frame on; each frame takes the image nearest in time, or
@@ -24,19 +24,17 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
 import numpy as np
 
-from .config import RigConfig
-from .episode_files import ImageOut, ShearTrack, check_size, image_row
-from .errors import TapvlaError
-from .sources.base import Message
-from .sync import select, take_at
-from .tactile import ShearEstimator
-
-if TYPE_CHECKING:
-    from .ingest import Stream, Timings
+from tapvla_convert.config import RigConfig
+from tapvla_convert.ingest.episode_files import ImageOut, Row, ShearTrack, check_size, image_row
+from tapvla_convert.errors import TapvlaError
+from tapvla_convert.sources.base import Message
+from tapvla_convert.ingest.plan import Plan
+from tapvla_convert.ingest.results import Timings
+from tapvla_convert.ingest.streams import Series, Stream
+from tapvla_convert.ingest.sync import select, take_at
+from tapvla_convert.tactile import ShearEstimator
 
 #: Messages of an image stream kept before the grid's start is known (every stream has begun).
 _EARLY = 64
@@ -56,18 +54,18 @@ class _Msg:
 class _Decider:
     """Picks, frame by frame, the image each grid time takes, as that stream's messages arrive."""
 
-    stream: Any  # ingest.Stream
+    stream: Stream
     early: list[_Msg] = field(default_factory=list)
     prev: _Msg | None = None
     next_k: int = 0
     taken: list[tuple[int, int]] = field(default_factory=list)  # per frame: (position, stamp)
-    last: tuple[int, Any] | None = None  # (position, (row, rgb, where)) of the image last decoded
+    last: tuple[int, tuple[Row, np.ndarray | None, str]] | None = None  # (position, (row, rgb, where)) of the image last decoded
 
 
 class OnePass:
     """The guessed single-episode plan of a recording and the files it writes while the first pass reads."""
 
-    def __init__(self, cfg: RigConfig, streams: list[Stream], series: dict[str, Any], paths: dict[str, Path],
+    def __init__(self, cfg: RigConfig, streams: list[Stream], series: dict[str, Series], paths: dict[str, Path],
                  recording: Path) -> None:
         self.cfg, self.series, self.recording = cfg, series, recording
         self.active = True
@@ -241,7 +239,7 @@ class OnePass:
                 except OSError:
                     pass  # not empty (another stream's file, an earlier ingest's episode) or gone
 
-    def finish(self, plan: Any, grasped: np.ndarray, timings: Timings) -> bool:
+    def finish(self, plan: Plan, grasped: np.ndarray, timings: Timings) -> bool:
         """Compare the guess with the plan; ``True``: its files (``outs``, ``tracks``) hold the episode."""
         try:
             ok = self.active and self._agrees(plan, grasped)
@@ -253,7 +251,7 @@ class OnePass:
             self.drop()
         return ok
 
-    def _agrees(self, plan: Any, grasped: np.ndarray) -> bool:
+    def _agrees(self, plan: Plan, grasped: np.ndarray) -> bool:
         if len(plan.segments) != 1 or self.t0 is None or int(plan.grid[0]) != self.t0:
             return False
         seg = plan.segments[0]

@@ -17,13 +17,14 @@ from typing import Mapping
 
 import numpy as np
 
-from .annotation import Scale, colormap_lut, draw_at_size, lift_all, task_scale, view_segments
-from .config import RigConfig, load_rig
-from .errors import ConfigError
-from .geometry.calibration_io import Intrinsics
-from .geometry.rig import RigGeometry, rig_geometry
-from .stats import Stats, load_stats
-from .tactile import ShearEstimator
+from tapvla_convert.annotate.drawing import Scale, colormap_lut, draw_at_size, lift_all, task_scale, view_segments
+from tapvla_convert.config import RigConfig, load_rig
+from tapvla_convert.errors import ConfigError
+from tapvla_convert.geometry.calibration_io import Intrinsics
+from tapvla_convert.geometry.rig import RigGeometry
+from tapvla_convert.rig import rig_geometry
+from tapvla_convert.stats import Stats, load_stats
+from tapvla_convert.tactile import ShearEstimator
 
 
 class TactileAnnotator:

@@ -17,14 +17,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from . import __version__
-from .annotation import FrameSegments, Scale, colormap_lut, draw_segments, lift_all, task_scale, view_segments
-from .config import RigConfig, load_rig
-from .errors import WorkspaceError
-from .geometry.calibration_io import Intrinsics
-from .geometry.rig import RigGeometry, rig_geometry
-from .stats import load_stats
-from .workspace import (Workspace, atomic_write_bytes, disk_full_message, file_digest, is_disk_full, safe_name,
+from tapvla_convert import __version__
+from tapvla_convert.annotate.drawing import FrameSegments, Scale, colormap_lut, draw_segments, lift_all, task_scale, view_segments
+from tapvla_convert.config import RigConfig, load_rig
+from tapvla_convert.errors import WorkspaceError
+from tapvla_convert.geometry.calibration_io import Intrinsics
+from tapvla_convert.geometry.rig import RigGeometry
+from tapvla_convert.rig import rig_geometry
+from tapvla_convert.stats import load_stats
+from tapvla_convert.workspace import (Workspace, atomic_write_bytes, disk_full_message, file_digest, is_disk_full, safe_name,
                         sha256_json, write_parquet)
 
 STAGE = "annotate"

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .errors import ConfigError
+from tapvla_convert.errors import ConfigError
 
-_PKG = Path(__file__).resolve().parent
+_PKG = Path(__file__).resolve().parent.parent  # the tapvla_convert package (this is util/)
 _KINDS = ("schemas", "calibration", "examples")
 
 #: Prefix that names a file shipped with the package, e.g. ``pkg:calibration/franka_panda_gelsight.urdf``.

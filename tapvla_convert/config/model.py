@@ -29,8 +29,8 @@ import jsonschema
 import numpy as np
 from jsonschema.exceptions import ValidationError, best_match
 
-from .errors import CalibrationError, ConfigError, RecordingError
-from .geometry.calibration_io import (
+from tapvla_convert.errors import CalibrationError, ConfigError, RecordingError
+from tapvla_convert.geometry.calibration_io import (
     Intrinsics,
     Mount,
     make_intrinsics,
@@ -39,10 +39,10 @@ from .geometry.calibration_io import (
     read_easy_handeye_yaml,
     read_extrinsics_yaml,
 )
-from .geometry.sensor import SensorPlane
-from .geometry.transforms import UNIT_TOLERANCE, make_transform, normalize_quaternion
-from .resources import data_dir, resolve_path
-from .yamlfile import read_yaml
+from tapvla_convert.geometry.sensor import SensorPlane
+from tapvla_convert.geometry.transforms import UNIT_TOLERANCE, make_transform, normalize_quaternion
+from tapvla_convert.util.resources import data_dir, resolve_path
+from tapvla_convert.util.yamlfile import read_yaml
 
 #: At most this many problems are listed in one error; the rest are counted.
 MAX_REPORTED = 10
