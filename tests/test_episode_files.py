@@ -1,4 +1,4 @@
-"""The per-episode writers ingest feeds (tapvla_convert/episode_files.py): rows, row groups, compression, shear order."""
+"""The per-episode writers ingest feeds (tapvla_convert/ingest/episode_files.py): rows, row groups, compression, shear order."""
 
 from __future__ import annotations
 

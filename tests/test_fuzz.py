@@ -33,7 +33,8 @@ from tapvla_convert.config import load_rig
 from tapvla_convert.errors import TapvlaError
 from tapvla_convert.sources import compressed_bytes, decode_image, field_value, is_compressed_image, is_raw_image, open_recording
 from tapvla_convert.synth import default_rig_path
-from tapvla_convert.synth.writers import Messages, typestore_for
+from tapvla_convert.synth.messages import Messages
+from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.synth.writers import open_recording as write_recording
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"

@@ -26,7 +26,8 @@ from tapvla_convert.inspect import (
     view_name,
     write_scaffold,
 )
-from tapvla_convert.synth.writers import Messages, typestore_for
+from tapvla_convert.synth.messages import Messages
+from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.synth.writers import open_recording as write_recording
 
 REAL = Path(os.environ.get("TAPVLA_REAL_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data" / "real")

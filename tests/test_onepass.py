@@ -1,4 +1,4 @@
-"""The single pass (tapvla_convert/onepass.py) is a shortcut only: same bytes as two passes, whatever the recording.
+"""The single pass (tapvla_convert/ingest/onepass.py) is a shortcut only: same bytes as two passes, whatever the recording.
 
 Each recording is ingested twice in one test, with the single pass allowed and with it
 off (``IngestOptions(single_pass=False)``: the guess never made), and every file the two

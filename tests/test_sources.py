@@ -36,7 +36,8 @@ from tapvla_convert.sources import (
     open_recording,
     stamp_of,
 )
-from tapvla_convert.synth.writers import Messages, typestore_for
+from tapvla_convert.synth.messages import Messages
+from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.synth.writers import open_recording as write_recording
 
 # --------------------------------------------------------------------------- real files

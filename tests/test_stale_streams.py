@@ -19,7 +19,8 @@ from tapvla_convert.geometry.calibration_io import read_camera_info_yaml
 from tapvla_convert.util.resources import data_dir
 from tapvla_convert.synth import default_rig_path
 from tapvla_convert.synth.gel import GelAppearance, render_gel
-from tapvla_convert.synth.writers import Messages, open_recording
+from tapvla_convert.synth.messages import Messages
+from tapvla_convert.synth.writers import open_recording
 from tapvla_convert.workspace import Workspace
 
 T0 = 1_765_000_000_000_000_000

@@ -16,13 +16,8 @@ from rosbags.rosbag1 import Reader as Bag1Reader
 
 from tapvla_convert.errors import RecordingError
 from tapvla_convert.msgs import custom_msg_texts, msg_dir
-from tapvla_convert.synth.writers import (
-    METADATA_TOPIC,
-    Messages,
-    msgtype_of,
-    open_recording,
-    typestore_for,
-)
+from tapvla_convert.synth.messages import Messages
+from tapvla_convert.synth.writers import METADATA_TOPIC, msgtype_of, open_recording, typestore_for
 
 FORMATS = ("mcap", "bag")
 SUFFIX = {"mcap": ".mcap", "bag": ".bag"}

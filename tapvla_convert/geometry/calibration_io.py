@@ -43,13 +43,16 @@ import difflib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tapvla_convert.errors import CalibrationError
 from tapvla_convert.util.yamlfile import read_yaml
 from tapvla_convert.geometry.transforms import camera_link_to_optical, make_transform, normalize_quaternion
+
+if TYPE_CHECKING:
+    from tapvla_convert.geometry.camera import CameraModel
 
 #: Distortion models we can project with, and how many coefficients each takes.
 DISTORTION_COEFFS = {"plumb_bob": 5, "rational_polynomial": 8}
@@ -89,7 +92,7 @@ class Intrinsics:
     def cy(self) -> float:
         return float(self.K[1, 2])
 
-    def camera_model(self) -> Any:
+    def camera_model(self) -> CameraModel:
         """The projecting ``geometry.camera.CameraModel`` of these intrinsics."""
         from tapvla_convert.geometry.camera import CameraModel  # late: keeps file reading free of OpenCV
 

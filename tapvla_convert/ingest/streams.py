@@ -6,7 +6,6 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -123,7 +122,7 @@ class Series:
     """One stream's messages: stamps and log times in log order, and values when the stream is small."""
 
     stamps: list[int] = field(default_factory=list)
-    values: list[Any] = field(default_factory=list)
+    values: list[np.ndarray | float] = field(default_factory=list)
     logs: list[int] = field(default_factory=list)
 
 

@@ -15,6 +15,10 @@ Per-topic counts and first / last log times come from the summary's message inde
 listing topics does not decompress a single chunk; files without them are scanned once.
 Records are read by :mod:`.mcap_scan` (every length checked against the file, chunks
 decompressed with a bound); a file without footer or summary is read up to its damage.
+
+Why one module of ~550 lines: it is one container format's reader, and its paths (indexed,
+scanned, damaged; decoders per schema encoding) share the reader's state; the record layer is
+already apart in :mod:`.mcap_scan`.
 """
 
 from __future__ import annotations

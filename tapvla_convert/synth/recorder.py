@@ -26,7 +26,8 @@ from tapvla_convert.synth.gel import GelAppearance, render_gel
 from tapvla_convert.synth.scenario import TCP_LINK, Plan, Scenario, plan_episode
 from tapvla_convert.synth.scene import CameraRenderer, table_texture
 from tapvla_convert.synth.truth import loads_to_rows, save_truth, truth_path
-from tapvla_convert.synth.writers import Messages, open_recording
+from tapvla_convert.synth.messages import Messages
+from tapvla_convert.synth.writers import open_recording
 
 #: Recording wall-clock start: a fixed epoch, offset per seed (deterministic, realistic magnitudes).
 EPOCH_NS = 1_765_000_000_000_000_000
