@@ -5,6 +5,10 @@ off (``IngestOptions(single_pass=False)``: the guess never made), and every file
 workspaces hold under ``episodes/`` and ``ingest/`` must be the same bytes. A clean
 recording must be read once; a flawed one (docs/sync.md) is found out and read twice,
 leaving nothing of the guess behind.
+
+The flawed recordings are frame-coded (``tests/coded.py``): every camera image carries its index
+and the gels are rendered with their loads, so each stored image is traced to the message its
+frame table names; a wrong image choice (in either pass) changes bytes and is caught.
 """
 
 from __future__ import annotations
@@ -17,9 +21,12 @@ import pytest
 import yaml
 from test_flawed_streams import S, Out, _silence, rewrite, rig, set_stamp, stamp_ns
 
+from coded import check_images_trace_to_their_messages, coded_rendering
+
 from tapvla_convert.config import load_rig
 from tapvla_convert.ingest import IngestOptions, RecordingResult, ingest_recording
 from tapvla_convert.sources import open_recording
+from tapvla_convert.synth import synthesize
 from tapvla_convert.workspace import Workspace
 
 
@@ -28,8 +35,9 @@ def _files(root: Path) -> dict[str, bytes]:
             for p in sorted((root / sub).rglob("*")) if p.is_file()}
 
 
-def both_ways(recording: Path, cfg_path: Path, tmp: Path) -> tuple[RecordingResult, dict[str, bytes]]:
-    """Ingest with and without the single pass; assert the same files and bytes; the single-pass result."""
+def both_ways(recording: Path, cfg_path: Path, tmp: Path, coded: bool = True) -> tuple[RecordingResult, dict[str, bytes]]:
+    """Ingest with and without the single pass; assert the same files and bytes, and (``coded``: a
+    frame-coded recording) that every stored image is the message its frame table names."""
     cfg = load_rig(cfg_path)
     out = {}
     results = {}
@@ -46,20 +54,27 @@ def both_ways(recording: Path, cfg_path: Path, tmp: Path) -> tuple[RecordingResu
     for name in out[True]:
         assert out[True][name] == out[False][name], f"{name} differs between one and two passes"
     assert [(e.id, e.frames) for e in results[True].episodes] == [(e.id, e.frames) for e in results[False].episodes]
+    if coded:
+        assert check_images_trace_to_their_messages(Workspace.open(tmp / "ws-True"), recording) > 0
     return results[True], out[True]
 
 
 @pytest.mark.parametrize("fmt", ["mcap", pytest.param("bag", marks=pytest.mark.slow)])
 def test_a_clean_recording_is_read_once_to_the_same_bytes(fmt: str, synth_recording: Any, tmp_path: Path) -> None:
     rec = synth_recording("medicine", "full", fmt=fmt).path  # rendered: real images, real shear, grasp resets
-    r, files = both_ways(rec, rig(tmp_path), tmp_path)
+    r, files = both_ways(rec, rig(tmp_path), tmp_path, coded=False)
     assert r.passes == 1
     assert any(name.endswith("tactile/left.parquet") for name in files)
 
 
 @pytest.fixture(scope="module")
-def clean(synth_recording: Any) -> Path:
-    path = synth_recording("medicine", "full", render=False).path
+def clean(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A clean, frame-coded recording (coded cameras, rendered gels) that the flaws are cut into."""
+    with pytest.MonkeyPatch.context() as mp:
+        coded_rendering(mp)
+        (summary,) = synthesize(tmp_path_factory.mktemp("coded") / "medicine_full.mcap", tasks=("medicine",),
+                                variants=("full",), seed=0, time_scale=0.35)
+    path = summary.path
     with open_recording(path) as rec:
         CLEAN_END_NS[:] = [int(rec.end_ns or 0)]
     return path
