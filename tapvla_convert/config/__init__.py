@@ -1,5 +1,22 @@
-"""The rig config: load, validate (schema, then meaning), and turn into frozen dataclasses."""
+"""The rig config: load, validate (schema, then meaning), and turn into frozen dataclasses.
 
+``load_rig(path)`` reads YAML with ``yaml.safe_load``, validates it against
+``schemas/rig.schema.json`` before anything is built, checks what a schema cannot
+(duplicate names, missing files, unit quaternions, the task regex, grid vs image),
+reads the calibration files it names and returns a :class:`RigConfig` with defaults
+filled in and absolute paths. Every mistake is a :class:`ConfigError` whose message
+names the file and the place in the config, e.g.
+``rig.yaml: cameras[1].intrinsics.fx: expected a number, got 'abc'``; all problems
+found are reported together (up to ``MAX_REPORTED``).
+
+The modules, each with one job: ``fields`` (the schema, and dataclass fields declared by their
+place in it), ``model`` (the dataclasses), ``messages`` (problems in words), ``checks`` (what
+the schema cannot say) and ``load`` (reading, validating, building).
+"""
+
+from tapvla_convert.config.fields import SCHEMA_FILE, rig_schema
+from tapvla_convert.config.load import load_rig, load_rig_dict
+from tapvla_convert.config.messages import MAX_REPORTED, Place, format_path
 from tapvla_convert.config.model import (
     ActionConfig,
     AnnotationConfig,
@@ -7,21 +24,14 @@ from tapvla_convert.config.model import (
     FlowParams,
     GraspRule,
     GripperConfig,
-    MAX_REPORTED,
-    Place,
     RigConfig,
     RobotConfig,
-    SCHEMA_FILE,
     SplitConfig,
     StreamSource,
     SyncConfig,
     TactileConfig,
     TaskConfig,
     canonical_json,
-    format_path,
-    load_rig,
-    load_rig_dict,
-    rig_schema,
     ros2_type,
 )
 
