@@ -6,10 +6,12 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import av
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -122,6 +124,52 @@ def _decode(path: Path) -> list[np.ndarray]:
         return [f.to_ndarray(format="rgb24") for f in c.decode(c.streams.video[0])]
 
 
+def _decode_timed(path: Path) -> list[tuple[float, np.ndarray]]:
+    with av.open(str(path)) as c:
+        return [(float(f.pts * f.time_base), f.to_ndarray(format="rgb24")) for f in c.decode(c.streams.video[0])]
+
+
+def _pyav_episodes(root: Path) -> tuple[Callable[[str, int], list[np.ndarray]], dict[Path, list[float]], dict[Path, int]]:
+    """Every frame of every video file of the v3.0 dataset ``root``, decoded with PyAV, handed out per
+    (key, episode) as ``meta/episodes`` places them (``from_timestamp <= t < to_timestamp``, as LeRobot
+    reads them); also each decoded file's frame times and how many of its frames went to an episode."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    eps = pa.concat_tables([pq.read_table(p) for p in sorted((root / "meta" / "episodes").rglob("*.parquet"))]).to_pydict()
+    decoded: dict[Path, list[tuple[float, np.ndarray]]] = {}
+    times: dict[Path, list[float]] = {}
+    handed: dict[Path, int] = {}
+
+    def frames(key: str, ep: int) -> list[np.ndarray]:
+        row = eps["episode_index"].index(ep)
+        path = root / info["video_path"].format(video_key=key, chunk_index=eps[f"videos/{key}/chunk_index"][row],
+                                                file_index=eps[f"videos/{key}/file_index"][row])
+        if path not in decoded:
+            decoded[path] = _decode_timed(path)
+            times[path] = [t for t, _ in decoded[path]]
+        t0, t1 = eps[f"videos/{key}/from_timestamp"][row], eps[f"videos/{key}/to_timestamp"][row]
+        tol = 1e-4  # LeRobot's tolerance_s
+        inside = [img for t, img in decoded[path] if t0 - tol <= t < t1 - tol]
+        handed[path] = handed.get(path, 0) + len(inside)
+        return inside
+
+    return frames, times, handed
+
+
+def test_every_video_frame_decodes_to_the_frame_exported(datasets: dict[str, Path], workspace: Path) -> None:
+    """Every frame of every video of the tap dataset, decoded with PyAV: as many per episode as it has
+    frames, each within the codec's loss of the frame our export encoded and nearer it than its
+    neighbours (a frame out of place fails, naming it); no frame in a file outside an episode."""
+    root = datasets["tap"]
+    frames, times, handed = _pyav_episodes(root)
+    check = decoded_image_errors(workspace, "tap", frames)
+    print(check.summary())
+    if check.problems:
+        pytest.fail(check.report(), pytrace=False)
+    assert sorted(times) == sorted(root.rglob("*.mp4"))  # every video file decoded
+    for path, ts in times.items():
+        assert handed[path] == len(ts), f"{path}: {len(ts)} frames decode, {handed[path]} of them in an episode"
+
+
 def test_vision_frames_carry_no_annotation_and_tap_frames_do(datasets: dict[str, Path], workspace: Path) -> None:
     """Around the drawn vectors the tap frames depart from the recorded image and the vision frames do
     not (beyond the codec's loss); far from them both are the recorded image."""
@@ -155,24 +203,29 @@ def test_vision_frames_carry_no_annotation_and_tap_frames_do(datasets: dict[str,
 
 _LOAD = r"""
 import json, sys, numpy as np
+from numpy.lib.format import open_memmap
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 root, out = sys.argv[1], sys.argv[2]
 ds = LeRobotDataset("local/tapvla", root=root, video_backend="pyav")
 rows = []
-keep = {}
+frames = {}  # every decoded frame of every video key, uint8 RGB, in dataset order: one .npy file per key
 for i in range(len(ds)):
     x = ds[i]
     rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "t": float(x["timestamp"]),
                  "task": x["task"], "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
-    if i % 9 == 0:
-        for k in ds.meta.video_keys:
-            keep[f"{i}|{k}"] = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+    for j, k in enumerate(ds.meta.video_keys):
+        img = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+        if k not in frames:
+            frames[k] = open_memmap(f"{out}.{j}.npy", mode="w+", dtype=np.uint8, shape=(len(ds), *img.shape))
+        frames[k][i] = img
+for m in frames.values():
+    m.flush()
 fps = ds.fps
 chunk = LeRobotDataset("local/tapvla", root=root, video_backend="pyav",
                        delta_timestamps={"action": [j / fps for j in range(10)]})
 c = chunk[0]
-np.savez_compressed(out + ".npz", **keep)
 json.dump({"rows": rows, "n": len(ds), "episodes": ds.meta.total_episodes, "video_keys": ds.meta.video_keys,
+           "frames": {k: m.filename for k, m in frames.items()},
            "chunk_shape": list(c["action"].shape), "chunk_pad": c["action_is_pad"].tolist()}, open(out + ".json", "w"))
 """
 
@@ -204,13 +257,23 @@ def test_the_real_lerobot_loads_every_frame(datasets: dict[str, Path], workspace
         assert abs(row["t"] - t) < 1e-6
         assert np.array_equal(np.float32(row["state"]), state) and np.array_equal(np.float32(row["action"]), action)
     assert got["chunk_shape"] == [10, 8] and got["chunk_pad"] == [False] * 10
-    # Decoded images against what was encoded, within the codec's loss (AV1, CRF 30).
-    images = np.load(Path(str(out) + ".npz"))
+    # Every decoded image against what was encoded: within the codec's loss (AV1, CRF 30), nearer its own
+    # frame than the frames beside it, as many per episode as the episode has (tests/conftest.py).
     info = json.loads((datasets[variant] / "meta" / "info.json").read_text())
-    keys, errors = decoded_image_errors(workspace, variant, images)
-    assert sorted(keys) == sorted(got["video_keys"]) == sorted(k for k, f in info["features"].items() if f["dtype"] == "video")
-    print(f"{variant}: mean absolute error of decoded frames {np.mean(errors):.2f} (max {np.max(errors):.2f}) grey levels")
-    assert np.max(errors) < 8.0
+    arrays = {k: np.load(p, mmap_mode="r") for k, p in got["frames"].items()}
+    episode_of = np.asarray([row["episode"] for row in got["rows"]])
+    try:
+        assert all(len(a) == got["n"] for a in arrays.values())
+        check = decoded_image_errors(workspace, variant, lambda key, ep: arrays[key][episode_of == ep])
+        assert sorted(check.keys) == sorted(got["video_keys"]) == sorted(arrays) == sorted(
+            k for k, f in info["features"].items() if f["dtype"] == "video")
+        print(f"{variant}:\n{check.summary()}")
+        if check.problems:
+            pytest.fail(check.report(), pytrace=False)
+    finally:  # the decoded frames are large (up to ~0.8 GB): not kept with the test's folder
+        arrays.clear()
+        for p in got["frames"].values():
+            Path(p).unlink(missing_ok=True)
 
 
 def test_two_workspaces_merge_into_one_dataset(workspace: Path, tmp_path: Path) -> None:

@@ -8,8 +8,10 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
+import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -155,6 +157,34 @@ def test_overwrite_and_failure_leave_no_partial_dataset(workspace: Path, tmp_pat
     assert validate(out).ok
 
 
+def _pyav_episodes(root: Path) -> tuple[Callable[[str, int], list[np.ndarray]], set[Path]]:
+    """Every frame of each episode's video file of the v2.1 dataset ``root`` (``info.json``'s
+    ``video_path``), decoded with PyAV; also the files decoded."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    used: set[Path] = set()
+
+    def frames(key: str, ep: int) -> list[np.ndarray]:
+        path = root / info["video_path"].format(episode_chunk=ep // info["chunks_size"], video_key=key, episode_index=ep)
+        used.add(path)
+        with av.open(str(path)) as c:
+            return [f.to_ndarray(format="rgb24") for f in c.decode(c.streams.video[0])]
+
+    return frames, used
+
+
+def test_every_video_frame_decodes_to_the_frame_exported(datasets: dict[str, Path], workspace: Path) -> None:
+    """Every frame of every video of the tap dataset, decoded with PyAV: as many per episode as it has
+    frames, each within the codec's loss of the frame our export encoded and nearer it than its
+    neighbours (a frame out of place fails, naming it)."""
+    root = datasets["tap"]
+    frames, used = _pyav_episodes(root)
+    check = decoded_image_errors(workspace, "tap", frames)
+    print(check.summary())
+    if check.problems:
+        pytest.fail(check.report(), pytrace=False)
+    assert sorted(used) == sorted(root.rglob("*.mp4"))  # every video file decoded
+
+
 def _mutate_parquet(path: Path, fn) -> None:  # type: ignore[no-untyped-def]
     table = pq.read_table(path)
     pq.write_table(fn(table), path)
@@ -203,18 +233,23 @@ def test_the_validator_names_v21_faults(small: Path, tmp_path: Path, fault: str)
 
 _LOAD = r"""
 import json, sys, numpy as np
+from numpy.lib.format import open_memmap
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 root, out = sys.argv[1], sys.argv[2]
 ds = LeRobotDataset("local/x", root=root, video_backend="pyav")
-rows, keep = [], {}
+rows, frames = [], {}  # frames: every decoded frame of every video key, uint8 RGB, in dataset order (a .npy per key)
 for i in range(len(ds)):
     x = ds[i]
     rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "index": int(x["index"]),
                  "task_index": int(x["task_index"]), "t": float(x["timestamp"]), "task": x["task"],
                  "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
-    if i % 5 == 0:
-        for k in ds.meta.video_keys:
-            keep[f"{i}|{k}"] = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+    for j, k in enumerate(ds.meta.video_keys):
+        img = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+        if k not in frames:
+            frames[k] = open_memmap(f"{out}.{j}.npy", mode="w+", dtype=np.uint8, shape=(len(ds), *img.shape))
+        frames[k][i] = img
+for m in frames.values():
+    m.flush()
 fps = ds.fps
 # An action chunk of 10 as openpi's pi0.5 training asks: delta_timestamps = {"action": [k / fps for k in range(10)]}.
 chunked = LeRobotDataset("local/x", root=root, video_backend="pyav",
@@ -222,8 +257,8 @@ chunked = LeRobotDataset("local/x", root=root, video_backend="pyav",
 last0 = int(ds.meta.episodes[0]["length"]) - 1
 chunks = {str(i): {"action": chunked[i]["action"].tolist(), "pad": chunked[i]["action_is_pad"].tolist()}
           for i in (0, last0 - 3, last0 + 1)}
-np.savez_compressed(out + ".npz", **keep)
 json.dump({"rows": rows, "n": len(ds), "episodes": ds.meta.total_episodes, "video_keys": ds.meta.video_keys,
+           "frames": {k: m.filename for k, m in frames.items()},
            "last0": last0, "chunks": chunks,
            "stats": {k: {s: np.asarray(v).tolist() for s, v in ds.meta.stats[k].items()} for k in ds.meta.stats}},
           open(out + ".json", "w"))
@@ -276,10 +311,18 @@ def test_the_real_lerobot_03_loads_every_frame(datasets: dict[str, Path], worksp
     for key in ("observation.state", "action", CAMERAS[0]):
         for s in ("min", "max", "mean", "std", "count"):
             assert np.allclose(got["stats"][key][s], ours[key][s], rtol=1e-9, atol=1e-12), (key, s)
-    # Decoded images against what was encoded, within the codec's loss (AV1, CRF 30).
-    images = np.load(Path(str(out) + ".npz"))
-    keys, errors = decoded_image_errors(workspace, variant, images)
-    assert sorted(keys) == sorted(got["video_keys"])
-    assert len(errors) == len(images.files) > 0
-    print(f"{variant}: mean absolute error of decoded frames {np.mean(errors):.2f} (max {np.max(errors):.2f}) grey levels")
-    assert np.max(errors) < 8.0
+    # Every decoded image against what was encoded: within the codec's loss (AV1, CRF 30), nearer its own
+    # frame than the frames beside it, as many per episode as the episode has (tests/conftest.py).
+    arrays = {k: np.load(p, mmap_mode="r") for k, p in got["frames"].items()}
+    episode_of = np.asarray([row["episode"] for row in got["rows"]])
+    try:
+        assert all(len(a) == got["n"] for a in arrays.values())
+        check = decoded_image_errors(workspace, variant, lambda key, ep: arrays[key][episode_of == ep])
+        assert sorted(check.keys) == sorted(got["video_keys"]) == sorted(arrays)
+        print(f"{variant}:\n{check.summary()}")
+        if check.problems:
+            pytest.fail(check.report(), pytrace=False)
+    finally:  # the decoded frames are large (up to ~0.8 GB): not kept with the test's folder
+        arrays.clear()
+        for p in got["frames"].values():
+            Path(p).unlink(missing_ok=True)

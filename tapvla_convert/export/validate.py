@@ -70,6 +70,15 @@ def validate(root: Path) -> Report:
     return report
 
 
+def _table(path: Path, report: Report) -> dict[str, list[Any]] | None:
+    """A parquet file's columns, or ``None`` with the problem reported (missing, damaged, not parquet)."""
+    try:
+        return pq.read_table(path).to_pydict()
+    except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+        report.problems.append(f"{path}: cannot be read ({exc})")
+        return None
+
+
 def _validate_v3(root: Path, info: dict[str, Any], report: Report) -> None:
     fps = info["fps"]
     features = info["features"]
@@ -78,14 +87,19 @@ def _validate_v3(root: Path, info: dict[str, Any], report: Report) -> None:
     if not ep_files:
         report.problems.append(f"{root / 'meta' / 'episodes'}: no episode metadata files")
         return
-    episodes = [row for p in ep_files for row in pq.read_table(p).to_pylist()]
+    parts = [_table(p, report) for p in ep_files]
+    if any(part is None for part in parts):
+        return
+    episodes = [dict(zip(part, row)) for part in parts if part for row in zip(*part.values())]
     episodes.sort(key=lambda e: e["episode_index"])
     if [e["episode_index"] for e in episodes] != list(range(info["total_episodes"])):
         report.problems.append(f"meta/episodes: episode indices are not 0..{info['total_episodes'] - 1}")
     if sum(e["length"] for e in episodes) != info["total_frames"]:
         report.problems.append(f"meta/episodes: lengths add up to {sum(e['length'] for e in episodes)}, "
                                f"info.json says {info['total_frames']} frames")
-    tasks = pq.read_table(root / "meta" / "tasks.parquet").to_pydict()
+    tasks = _table(root / "meta" / "tasks.parquet", report)
+    if tasks is None:
+        return
     task_count = len(tasks.get("task_index", []))
     if task_count != info["total_tasks"]:
         report.problems.append(f"meta/tasks.parquet: {task_count} tasks, info.json says {info['total_tasks']}")
@@ -100,7 +114,10 @@ def _validate_v3(root: Path, info: dict[str, Any], report: Report) -> None:
             if not path.is_file():
                 report.problems.append(f"episode {e['episode_index']}: data file {path} is missing")
                 continue
-            tables[key] = pq.read_table(path).to_pydict()
+            read = _table(path, report)
+            if read is None:
+                continue
+            tables[key] = read
         t = tables[key]
         rows = [i for i, ep in enumerate(t["episode_index"]) if ep == e["episode_index"]]
         where = f"episode {e['episode_index']} ({info['data_path'].format(chunk_index=key[0], file_index=key[1])})"
