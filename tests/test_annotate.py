@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -279,12 +280,31 @@ def test_previews_and_segment_tables_exist(annotated: tuple[Path, dict[str, Path
         assert t.num_rows == pq.read_metadata(ws_root / "episodes" / eid / "frames.parquet").num_rows
 
 
-def test_rerun_skips_and_missing_stats_is_explained(annotated: tuple[Path, dict[str, Path]], tmp_path: Path) -> None:
+def test_rerun_skips(annotated: tuple[Path, dict[str, Path]]) -> None:
     ws_root, _ = annotated
     res = CliRunner().invoke(main, ["annotate", "-w", str(ws_root)])
     assert res.exit_code == 0 and res.output.count("skipped") == len(EPISODES)
+
+
+def test_missing_stats_is_explained(annotated: tuple[Path, dict[str, Path]], tmp_path: Path) -> None:
+    """A workspace that was ingested but has no stats.json: annotate refuses it, naming the stats and the
+    command that makes them, with the workspace exit code (4, README "Errors and exit codes"), writing nothing."""
+    ws_root, recs = annotated
+    ws = tmp_path / "ws"  # what ingest alone leaves: no stats (stats.json, stats/), no annotation, no previews
+    shutil.copytree(ws_root, ws, ignore=shutil.ignore_patterns("stats.json", "stats", "annotate", "annotation", "previews"))
+    assert Workspace.open(ws).episodes() == sorted(recs)
+    before = sorted(p.relative_to(ws) for p in ws.rglob("*"))
+    res = CliRunner().invoke(main, ["annotate", "-w", str(ws)])
+    assert res.exit_code == 4, res.output
+    assert f"workspace {ws} has no stats.json; run `tapvla stats -w {ws}` first" in res.output
+    assert "Traceback" not in res.output
+    assert sorted(p.relative_to(ws) for p in ws.rglob("*") if p.name != ".lock") == [p for p in before if p.name != ".lock"]
+
+
+def test_missing_workspace_is_explained(tmp_path: Path) -> None:
     res = CliRunner().invoke(main, ["annotate", "-w", str(tmp_path / "nothing")])
     assert res.exit_code == 4 and "not a tapvla workspace" in res.output
+    assert not (tmp_path / "nothing").exists()
 
 
 def test_clipping_keeps_inside_parts_and_drops_outside_segments() -> None:

@@ -36,7 +36,7 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import blank_rendering  # noqa: E402
+from conftest import blank_rendering, hang_s  # noqa: E402
 
 from tapvla_convert.cli import main  # noqa: E402
 from tapvla_convert.config import load_rig  # noqa: E402
@@ -319,7 +319,7 @@ def test_two_concurrent_runs_the_second_is_refused_and_the_first_is_intact(
     ws = tmp_path / "ws"
     shutil.copytree(stats_workspace, ws)
     first = subprocess.Popen(_annotate_cmd(ws) + ["--no-preview"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + hang_s(60)  # a hang guard (TAPVLA_HANG_FACTOR scales it); the lock is taken within seconds
     while f"by pid {first.pid}" not in ((ws / ".lock").read_text() if (ws / ".lock").is_file() else ""):
         assert first.poll() is None and time.monotonic() < deadline, "the first run never took the lock"
         time.sleep(0.01)

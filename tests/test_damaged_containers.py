@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import struct
 import tracemalloc
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -27,15 +28,11 @@ from tapvla_convert.sources import decode_image, open_recording
 from tapvla_convert.sources.bag_scan import RecoveringReader
 from tapvla_convert.synth import default_rig_path
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
+
 MB = 1 << 20
-
-
-def _real(name: str) -> Path:
-    path = REAL / name
-    if not path.exists():
-        pytest.skip(f"{path} not present (real recordings from other projects, see ../shared/data/real/README.md)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +94,7 @@ def test_truncated_mcap_recovers_every_whole_chunk_at_many_cuts(small_mcap: Path
 
 
 def test_truncated_real_mcap_is_read_up_to_the_damage(tmp_path: Path) -> None:
-    real = _real("ros2_nav2_turtlebot.mcap")
+    real = real_file("ros2_nav2_turtlebot.mcap")
     data = real.read_bytes()
     with open_recording(real) as rec:
         full = {t: i.count for t, i in rec.topics().items()}
@@ -181,7 +178,7 @@ def _small_bag(path: Path, compression: str | None, n: int = 300) -> Path:
 @pytest.mark.parametrize("source", ["none", "bz2", "lz4", "real", "real_lz4"])
 def test_bag_without_index_reads_the_same_messages_and_cuts_mid_chunk(source: str, tmp_path: Path) -> None:
     if source.startswith("real"):
-        intact = _real("ros1_turtlesim_example_lz4.bag" if source == "real_lz4" else "ros1_turtlesim_example.bag")
+        intact = real_file("ros1_turtlesim_example_lz4.bag" if source == "real_lz4" else "ros1_turtlesim_example.bag")
     else:
         intact = _small_bag(tmp_path / "intact.bag", None if source == "none" else source)
     with Bag1Reader(intact) as reader:

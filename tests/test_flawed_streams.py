@@ -9,6 +9,7 @@ stamps, sizes and values matter here. Each flaw goes through ``tapvla ingest`` e
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,10 @@ from tapvla_convert.ingest.sync import clock_jumps, fill_zero_stamps, order_mess
 from tapvla_convert.synth.writers import open_recording as open_bag
 from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.workspace import Workspace
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
 
 S = 1_000_000_000
 #: One message out: (topic, schema name, decoded message, log time).
@@ -490,7 +495,6 @@ def test_inspect_reports_each_stamp_and_size_flaw_with_where(clean: Path, tmp_pa
     assert "/camera_wrist/color/image_raw: image size changes from 424x240" in notes and "to 212x120 (message" in notes
 
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 FLAW_WORDS = ("clock jump", "out of order", "image size changes")
 
 
@@ -503,9 +507,7 @@ def test_inspect_finds_no_flaw_in_a_clean_recording(clean: Path) -> None:
 def test_late_messages_in_real_recordings_are_not_clock_jumps(name: str) -> None:
     # /amcl_pose (stamped with its scan, published seconds later) and /rosout (lines from other nodes)
     # have a latency that wanders by seconds and comes back: not a step of the clock.
-    path = REAL / name
-    if not path.exists():
-        pytest.skip(f"{path} not present (real recordings from other projects, see ../shared/data/real/README.md)")
+    path = real_file(name)
     assert "clock jump" not in format_report(inspect_recording(path))
 
 

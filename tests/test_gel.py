@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import cv2
@@ -30,11 +31,15 @@ from tapvla_convert.synth.gel import (
     render_gel,
 )
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
+
 W, H = 320, 240
 M_PER_PX = 5.8e-5  # GelSight Mini: 18.6 mm over 320 px
 PLANE = SensorPlane(W, H, M_PER_PX)  # u = +x, v = -y
 APP = GelAppearance()
-REAL_AVI = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "gelsight_mini_press_shear_twist.avi"
+REAL_AVI = "gelsight_mini_press_shear_twist.avi"  # in the real-data folder (tests/realdata.py)
 
 
 def px(value: float) -> float:
@@ -247,9 +252,8 @@ def test_overlapping_markers_are_refused() -> None:
         GelAppearance(spacing_px=10.0)
 
 
-@pytest.mark.skipif(not REAL_AVI.exists(), reason=f"real GelSight Mini recording not found at {REAL_AVI}")
 def test_defaults_resemble_the_real_gelsight_mini() -> None:
-    cap = cv2.VideoCapture(str(REAL_AVI))
+    cap = cv2.VideoCapture(str(real_file(REAL_AVI)))
     ok, frame = cap.read()  # frame 0: no contact
     cap.release()
     assert ok and frame.shape == (H, W, 3)

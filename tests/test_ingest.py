@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,10 @@ from tapvla_convert.synth.gel import inverse_map_px
 from tapvla_convert.synth.scenario import Scenario, plan_episode
 from tapvla_convert.synth.truth import GroundTruth, rows_to_loads
 from tapvla_convert.workspace import Workspace
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
 
 TIME_SCALE = 0.5
 
@@ -185,11 +191,27 @@ def test_images_are_kept_without_loss(workspace: Path, recordings: list[Path]) -
     assert found == len(want)
 
 
-def test_rerun_skips_and_force_redoes(workspace: Path, recordings: list[Path]) -> None:
+def test_rerun_skips_and_force_redoes(workspace: Path, recordings: list[Path], tmp_path: Path) -> None:
     before = {p: p.stat().st_mtime_ns for p in (workspace / "episodes").rglob("*.parquet")}
     res = CliRunner().invoke(main, ["ingest", str(recordings[-1]), "-c", str(default_rig_path()), "-w", str(workspace)])
     assert res.exit_code == 0 and "skipped" in res.output
     assert before == {p: p.stat().st_mtime_ns for p in (workspace / "episodes").rglob("*.parquet")}
+    # --force on a copy (the module's workspace stays as the other tests expect it): the recording is
+    # ingested again, every file it owns written anew, with the same bytes.
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace, ws)
+    rec = recordings[-1]
+    owned = [ws / "ingest" / f"{rec.stem}.json", *(ws / "episodes" / rec.stem).rglob("*")]
+    owned = [p for p in owned if p.is_file()]
+    assert len(owned) > 2
+    old = {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in owned}
+    want = _digests(ws)
+    res = CliRunner().invoke(main, ["ingest", str(rec), "-c", str(default_rig_path()), "-w", str(ws), "--force"])
+    assert res.exit_code == 0, res.output
+    (row,) = [line.split() for line in res.output.splitlines() if line.startswith(rec.stem + " ")]
+    assert row[1] == "done", res.output  # not "skipped"
+    assert [p for p in owned if (p.stat().st_ino, p.stat().st_mtime_ns) == old[p]] == []  # all rewritten
+    assert _digests(ws) == want
 
 
 def _digests(ws: Path) -> dict[str, bytes]:
@@ -248,12 +270,8 @@ def test_two_workers_give_the_same_workspace(recordings: list[Path], workspace: 
     assert [k for k in want if want[k] != got[k]] == []
 
 
-REAL = Path(os.environ.get("TAPVLA_REAL_DATA", Path(__file__).resolve().parents[2] / "shared" / "data" / "real"))
-
-
-@pytest.mark.skipif(not (REAL / "ros1_turtlesim_example.bag").is_file(), reason=f"real recordings not found in {REAL}")
 def test_a_real_bag_without_the_rigs_topics_fails_before_any_work(tmp_path: Path) -> None:
-    bag = REAL / "ros1_turtlesim_example.bag"
+    bag = real_file("ros1_turtlesim_example.bag")
     before = bag.stat().st_mtime_ns, bag.stat().st_size
     ws = tmp_path / "ws"
     res = CliRunner().invoke(main, ["ingest", str(bag), "-c", str(default_rig_path()), "-w", str(ws)])

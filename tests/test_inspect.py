@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-import os
+import sys
 from pathlib import Path
 
 import cv2
@@ -30,10 +30,12 @@ from tapvla_convert.synth.messages import Messages
 from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.synth.writers import open_recording as write_recording
 
-REAL = Path(os.environ.get("TAPVLA_REAL_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data" / "real")
-needs_real = pytest.mark.skipif(
-    not REAL.is_dir(), reason=f"real recordings not found at {REAL} (set TAPVLA_REAL_DATA to their folder)"
-)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
+
+# The real files are found by tests/realdata.py: skipped when absent, failed under TAPVLA_REQUIRE_REAL_DATA=1.
+needs_real = pytest.mark.usefixtures("real_data")
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
@@ -271,7 +273,7 @@ def test_undecodable_topics_are_reported_not_fatal(tmp_path: Path) -> None:
     ],
 )
 def test_inspect_real_recordings(rel: str, topic: str, count: int, rate: float) -> None:
-    report = inspect_recording(REAL / rel)
+    report = inspect_recording(real_file(rel))
     t = report.topic(topic)
     assert t.count == count and t.rate_hz == pytest.approx(rate, rel=0.02)
     assert report.message_count == sum(x.count for x in report.topics)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import os
 import shutil
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -40,12 +40,14 @@ from tapvla_convert.synth.messages import Messages
 from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.synth.writers import open_recording as write_recording
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
+
 # --------------------------------------------------------------------------- real files
 
-REAL = Path(os.environ.get("TAPVLA_REAL_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data" / "real")
-needs_real = pytest.mark.skipif(
-    not REAL.is_dir(), reason=f"real recordings not found at {REAL} (set TAPVLA_REAL_DATA to their folder)"
-)
+# The real files are found by tests/realdata.py: skipped when absent, failed under TAPVLA_REQUIRE_REAL_DATA=1.
+needs_real = pytest.mark.usefixtures("real_data")
 
 TURTLESIM = {  # what the ROS 1 bags hold (the README names /turtle1/pose, /tf, /tf_static, /rosout, cmd_vel)
     "/rosout": ("rosgraph_msgs/msg/Log", 10),
@@ -85,7 +87,7 @@ REAL_FILES = {
 @pytest.mark.parametrize("name", sorted(REAL_FILES))
 def test_real_recording_topics_times_and_every_message(name: str) -> None:
     rel, cls, expected, first, last = REAL_FILES[name]
-    with open_recording(REAL / rel) as rec:
+    with open_recording(real_file(rel)) as rec:
         assert isinstance(rec, cls) and isinstance(rec, Recording)
         topics = rec.topics()
         assert {t: (i.msgtype, i.count) for t, i in topics.items()} == expected
@@ -112,17 +114,17 @@ def test_real_recording_topics_times_and_every_message(name: str) -> None:
 @needs_real
 def test_real_readme_numbers() -> None:
     """The counts the README gives, read back."""
-    with open_recording(REAL / "ros2_nav2_turtlebot.mcap") as rec:
+    with open_recording(real_file("ros2_nav2_turtlebot.mcap")) as rec:
         assert rec.topics()["/odom"].count == 2639
         assert rec.topics()["/tf"].count == 5422
         assert 96.0 < (rec.end_ns - rec.start_ns) / 1e9 < 98.0
     for rel in ("ros2_talker_mcap", "ros2_talker_sqlite3"):
-        with open_recording(REAL / rel) as rec:
+        with open_recording(real_file(rel)) as rec:
             assert rec.topics()["/topic"] == TopicInfo("/topic", "std_msgs/msg/String", 10, 1585866235112609068, 1585866239643508139)
             texts = [m.msg.data for m in rec.messages(["/topic"])]
             assert texts == [f"Hello, world! {i}" for i in range(10)]
     for rel in ("ros1_turtlesim_example.bag", "ros1_turtlesim_example_lz4.bag"):
-        with open_recording(REAL / rel) as rec:
+        with open_recording(real_file(rel)) as rec:
             assert {"/turtle1/pose", "/tf", "/tf_static", "/rosout", "/turtle1/cmd_vel"} <= set(rec.topics())
             assert rec.topics()["/tf"].msgtype == "tf/msg/tfMessage"
             assert 21.6 < (rec.end_ns - rec.start_ns) / 1e9 < 21.8
@@ -130,7 +132,7 @@ def test_real_readme_numbers() -> None:
 
 @needs_real
 def test_real_values_decode_in_both_shapes() -> None:
-    with open_recording(REAL / "ros2_nav2_turtlebot.mcap") as rec:
+    with open_recording(real_file("ros2_nav2_turtlebot.mcap")) as rec:
         odom = next(rec.messages(["/odom"]))
         assert odom.stamp_ns == 928_800_000_000  # simulation time, not the recorder's clock
         assert field_value(odom.msg, "header.frame_id") == "odom"
@@ -139,7 +141,7 @@ def test_real_values_decode_in_both_shapes() -> None:
         tf = next(rec.messages(["/tf"]))
         assert field_value(tf.msg, "transforms[0].child_frame_id") == "base_link"
         assert stamp_of(tf.msg) is None and tf.stamp_ns is None
-    with open_recording(REAL / "ros1_turtlesim_example.bag") as rec:
+    with open_recording(real_file("ros1_turtlesim_example.bag")) as rec:
         pose = next(rec.messages(["/turtle1/pose"]))
         assert pose.stamp_ns is None and isinstance(field_value(pose.msg, "x"), float)
         log = next(rec.messages(["/rosout"]))
@@ -149,7 +151,7 @@ def test_real_values_decode_in_both_shapes() -> None:
 @needs_real
 def test_real_sqlite3_bad_stored_definition_falls_back_to_stock() -> None:
     """rosbag2's test bag stores a truncated definition of rcl_interfaces/Log ('uint8 level')."""
-    with open_recording(REAL / "ros2_talker_sqlite3") as rec:
+    with open_recording(real_file("ros2_talker_sqlite3")) as rec:
         logs = list(rec.messages(["/rosout"]))
         assert len(logs) == 10 and logs[0].msg.name == "minimal_publisher"
         assert any("rcl_interfaces/msg/Log" in n for n in rec.notes)

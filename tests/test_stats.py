@@ -13,7 +13,7 @@ import pyarrow as pa
 import pytest
 
 from tapvla_convert.config import RigConfig, load_rig
-from tapvla_convert.errors import WorkspaceError
+from tapvla_convert.errors import TapvlaError, WorkspaceError
 from tapvla_convert.util.resources import data_dir
 from tapvla_convert.stats import (
     P95_FLOOR_PX,
@@ -179,7 +179,7 @@ def test_holdout_per_task_and_refused_when_a_task_would_be_empty(two_tasks, tmp_
     add_episode(ws, rig, "gear_000", "gear", random_fields(rig, 5, 1.0, seed=3))
     with pytest.raises(WorkspaceError, match=r"no training episode for task gear \(1 episode"):
         compute_stats(ws, rig, holdout_fraction=0.5)
-    with pytest.raises(Exception, match="holdout fraction"):
+    with pytest.raises(TapvlaError, match=r"holdout fraction must be at least 0 and below 1, got 1\.0"):
         compute_stats(ws, rig, holdout_fraction=1.0)
 
 

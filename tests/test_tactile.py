@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
@@ -29,11 +30,15 @@ from tapvla_convert.tactile import (
     track_markers,
 )
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from realdata import real_file  # noqa: E402
+
 W, H = 320, 240
 M_PER_PX = 5.8e-5  # GelSight Mini: 18.6 mm over 320 px
 PLANE = SensorPlane(W, H, M_PER_PX)  # u = +x, v = -y
 ROWS, COLS = 6, 8
-REAL_AVI = Path(__file__).resolve().parents[2] / "shared/data/real/gelsight_mini_press_shear_twist.avi"
+REAL_AVI = "gelsight_mini_press_shear_twist.avi"  # in the real-data folder (tests/realdata.py)
 MS = 1_000_000  # ns
 
 
@@ -379,13 +384,12 @@ def test_shear_estimator_is_deterministic_and_checks_the_image_size() -> None:
 # --- the real GelSight Mini video ------------------------------------------------------
 
 
-@pytest.mark.skipif(not REAL_AVI.exists(), reason=f"real GelSight Mini recording not found at {REAL_AVI}")
 @pytest.mark.parametrize("label, flow, point_bounds", [("default", FlowParams(), (0.35, 0.9)), ("farneback_half w15", HALF, (0.25, 0.7))])
 def test_default_flow_agrees_with_tracked_markers_on_the_real_video(label: str, flow: FlowParams,
                                                                    point_bounds: tuple[float, float]) -> None:
     """At quarter resolution a marker is ~1.5 px wide, so the flow at the markers is about half as close as at
     half resolution; the pooled cells (what is drawn) agree as well or better."""
-    cap = cv2.VideoCapture(str(REAL_AVI))
+    cap = cv2.VideoCapture(str(real_file(REAL_AVI)))
     frames = []
     while True:
         ok, frame = cap.read()

@@ -126,10 +126,20 @@ class Series:
     logs: list[int] = field(default_factory=list)
 
 
+def _times(values: list[int], s: Stream, what: str, path: Path) -> np.ndarray:
+    """Times as int64 ns; a time past 2**63 ns (year 2262: a container's uint64 log time gone bad) is refused."""
+    try:
+        return np.asarray(values, dtype=np.int64)
+    except OverflowError:
+        bad = next(i for i, v in enumerate(values) if not -(2**63) <= v < 2**63)
+        raise RecordingError(f"{path}: topic {s.source.topic} ({s.name}): message {bad} has the {what} {values[bad]} ns, "
+                             "past 2**63 ns (the year 2262); the recording's times are damaged") from None
+
+
 def ordered_stream(s: Stream, ser: Series, cfg: RigConfig, path: Path, issues: dict[str, int]) -> Ordered:
     """A stream's messages in stamp order with its flawed stamps and values dealt with (see docs/sync.md)."""
-    stamps = np.asarray(ser.stamps, dtype=np.int64)
-    logs = np.asarray(ser.logs, dtype=np.int64)
+    stamps = _times(ser.stamps, s, "stamp", path)
+    logs = _times(ser.logs, s, "log time", path)
     if s.source.stamp == "header":
         stamps, zero = fill_zero_stamps(stamps, logs)
         if zero:

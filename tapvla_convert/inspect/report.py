@@ -138,6 +138,9 @@ def _inspect(rec: Recording) -> InspectReport:
     start = rec.start_ns
     reports = []
     for name, info in infos.items():
+        if max(logs[name], default=0) >= 2**63:  # a container's uint64 log time gone bad: no int64 ns holds it
+            raise RecordingError(f"{rec.path}: topic {name}: a message has the log time {max(logs[name])} ns, past 2**63 ns "
+                                 "(the year 2262); the recording's times are damaged")
         detail, sample_problem = details.get(name, ({}, None))
         report = _topic_report(name, info.msgtype, logs[name], stamps[name], start, detail, problems.get(name) or sample_problem)
         if name in resized:
