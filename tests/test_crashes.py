@@ -1,10 +1,14 @@
 """Crashes, concurrent runs and a full disk (issue 7, item 3).
 
-The kill campaign runs each writing stage as a real ``tapvla`` subprocess, kills it with
-SIGKILL at a moment drawn uniformly over 0 .. 1.1 x the measured wall time of an
-uninterrupted run (so kills land in start-up, mid-write and after the end), sometimes kills
-the rerun as well, then reruns to completion and compares every output file byte for byte
-with the uninterrupted run. ``TAPVLA_KILL_TRIALS`` sets the total number of trials (default
+The kill campaign runs each writing stage (ingest, stats, annotate, export v3.0 and v2.1) as
+a real ``tapvla`` subprocess and kills it with SIGKILL at a point of its progress: the
+uninterrupted run's output files, in the order it wrote them, are the steps; a trial draws a
+point over those steps (stratified, so a stage's trials spread from start-up to the end) and
+kills the run that far between writing one file and the next, whatever the machine's speed.
+It sometimes kills the rerun as well, then reruns to completion and compares every output
+file byte for byte with the uninterrupted run; every stage must have had a trial whose kill
+left partial output. The recordings are frame-coded (``tests/coded.py``), so a rerun that
+took another image than the uninterrupted run changes bytes. ``TAPVLA_KILL_TRIALS`` sets the total number of trials (default
 20, spread over the stages), ``TAPVLA_KILL_SEED`` the seed; the per-trial report (kill
 moments, whether the run had finished, what each kill left behind) is printed (``-s``) and
 written to ``TAPVLA_KILL_REPORT`` when set.
@@ -36,7 +40,8 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import blank_rendering, hang_s  # noqa: E402
+from coded import coded_rendering  # noqa: E402
+from conftest import hang_s  # noqa: E402
 
 from tapvla_convert.cli import main  # noqa: E402
 from tapvla_convert.config import load_rig  # noqa: E402
@@ -49,7 +54,7 @@ from tapvla_convert.synth import default_rig_path, synthesize  # noqa: E402
 KILL_TRIALS = int(os.environ.get("TAPVLA_KILL_TRIALS", "20"))
 KILL_SEED = int(os.environ.get("TAPVLA_KILL_SEED", "7"))
 # Share of the trials per stage (ingest and annotate are the shorter runs).
-SHARES = {"ingest": 0.3, "annotate": 0.3, "export-v3": 0.2, "export-v2.1": 0.2}
+SHARES = {"ingest": 0.25, "stats": 0.15, "annotate": 0.25, "export-v3": 0.175, "export-v2.1": 0.175}
 DOUBLE_KILL = 0.3  # chance that the rerun is killed too before a finishing run
 _PID = re.compile(r"\.(tmp|old)-\d+-")
 
@@ -70,9 +75,32 @@ def _timed(cmd: list[str]) -> float:
     return time.perf_counter() - t
 
 
-def _kill_after(cmd: list[str], delay: float) -> bool:
-    """Run ``cmd``; SIGKILL it (and any worker it started) after ``delay`` s. True when it had finished first."""
+def _progress(cmd: list[str], root: Path) -> tuple[float, list[str], list[float]]:
+    """Run the uninterrupted reference: its wall time, and the files it wrote below ``root`` in the
+    order it wrote them, with when each was complete (s from the start). Every output file is
+    renamed into place whole, so its modification time is when it was done."""
+    start_ns = time.time_ns()
+    wall = _timed(cmd)
+    made = sorted((p.stat().st_mtime_ns, str(p.relative_to(root))) for p in root.rglob("*")
+                  if p.is_file() and p.name != ".lock" and p.stat().st_mtime_ns >= start_ns)
+    assert made, f"{cmd[3]} wrote nothing below {root}"
+    return wall, [rel for _, rel in made], [(ns - start_ns) / 1e9 for ns, _ in made]
+
+
+def _written(root: Path, rel: str) -> bool:
+    """Whether a run has written ``rel`` of its output: in place, or in the temporary folder an export
+    builds its dataset in (``.tmp-<pid>-<name>/``) before the final rename."""
+    return (root / rel).is_file() or any(root.parent.glob(f".tmp-*-{root.name}/{rel}"))
+
+
+def _kill_at(cmd: list[str], root: Path, after: str | None, delay: float) -> bool:
+    """Run ``cmd``; SIGKILL it (and any worker it started) ``delay`` s after it wrote ``after`` (``None``:
+    ``delay`` s after its start). True when it had finished first."""
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + hang_s(600)  # a hang guard only
+    while after is not None and proc.poll() is None and not _written(root, after):
+        assert time.monotonic() < deadline, f"{cmd[3]} neither finished nor wrote {after}"
+        time.sleep(0.002)
     try:
         proc.wait(timeout=delay)
         return True
@@ -98,42 +126,66 @@ def _leftovers(folder: Path, root: Path, reference: dict[str, bytes]) -> set[str
 
 @dataclass(frozen=True)
 class Stage:
-    """One stage under test: ``fresh(folder)`` makes a trial's inputs and returns (output root, command)."""
+    """One stage under test: ``fresh(folder)`` makes a trial's inputs and returns (output root, command);
+    ``steps`` are the files the uninterrupted run wrote, in order, ``done_s`` when each was complete."""
 
     name: str
     fresh: Callable[[Path], tuple[Path, list[str]]]
     reference: dict[str, bytes]
     wall_s: float
+    steps: list[str]
+    done_s: list[float]
+
+    def moment(self, point: float) -> tuple[str | None, float]:
+        """A point of the progress (0 .. len(steps)) as (the file after which, seconds after it): the
+        fraction of the way to the next file, timed by the uninterrupted run."""
+        i = min(int(point), len(self.steps) - 1)
+        before = self.steps[i - 1] if i > 0 else None
+        t0 = self.done_s[i - 1] if i > 0 else 0.0
+        return before, (point - i) * max(self.done_s[i] - t0, 0.0)
 
 
 @dataclass
 class Trial:
     stage: str
-    delays: list[float] = field(default_factory=list)
+    points: list[float] = field(default_factory=list)  # where in the stage's progress each kill was aimed
     finished: list[bool] = field(default_factory=list)
     leftovers: set[str] = field(default_factory=set)
+    partial: bool = False  # a kill left part of the output (some of it, or temporaries)
 
 
 def run_campaign(stage: Stage, trials: int, tmp: Path, seed: int) -> list[Trial]:
     """Kill, (kill again,) rerun and compare, ``trials`` times; returns what each trial saw."""
     rng = np.random.default_rng(seed)
+    steps = len(stage.steps)
     done = []
     for k in range(trials):
         folder = tmp / f"{stage.name}-{k}"
         folder.mkdir(parents=True)
         root, cmd = stage.fresh(folder)
         trial = Trial(stage.name)
-        for _ in range(2 if rng.random() < DOUBLE_KILL else 1):
-            delay = float(rng.uniform(0.0, 1.1 * stage.wall_s))
-            trial.delays.append(delay)
-            trial.finished.append(_kill_after(cmd, delay))
-            trial.leftovers |= _leftovers(folder, root, stage.reference)
+        # Stratified over the progress: trial k of n aims into the k-th n-th of the stage's writes.
+        point = (k + rng.random()) / trials * steps
+        for kill in range(2 if rng.random() < DOUBLE_KILL else 1):
+            if kill:  # the rerun, killed too: somewhere among the files the first kill left unwritten
+                missing = [i for i, rel in enumerate(stage.steps) if not _written(root, rel)]
+                if not missing:
+                    break
+                point = float(rng.choice(missing)) + rng.random()
+            after, delay = stage.moment(point)
+            trial.points.append(point)
+            finished = _kill_at(cmd, root, after, delay)
+            trial.finished.append(finished)
+            left = _leftovers(folder, root, stage.reference)
+            trial.leftovers |= left
+            present = sum(_written(root, rel) for rel in stage.steps)
+            trial.partial |= not finished and (bool(left) or 0 < present < steps)
         res = subprocess.run(cmd, capture_output=True, text=True)
-        assert res.returncode == 0, f"{stage.name} trial {k} (kills at {trial.delays}): {res.stderr[-3000:]}"
+        assert res.returncode == 0, f"{stage.name} trial {k} (kills at {trial.points}): {res.stderr[-3000:]}"
         got = _tree(root)
         assert sorted(got) == sorted(stage.reference), f"{stage.name} trial {k}: files differ"
         differ = [p for p in stage.reference if got[p] != stage.reference[p]]
-        assert not differ, f"{stage.name} trial {k} (kills at {trial.delays}): bytes differ in {differ}"
+        assert not differ, f"{stage.name} trial {k} (kills at {trial.points}): bytes differ in {differ}"
         stray = [str(p) for p in folder.rglob("*") if p.name.startswith((".tmp-", ".old-"))]
         assert not stray, f"{stage.name} trial {k}: the rerun left temporaries {stray}"
         done.append(trial)
@@ -141,10 +193,11 @@ def run_campaign(stage: Stage, trials: int, tmp: Path, seed: int) -> list[Trial]
 
 
 def _report(trials: list[Trial]) -> str:
-    lines = [f"{'stage':12s} {'kills at (s)':24s} {'finished':14s} left behind by the kill(s)"]
+    lines = [f"{'stage':12s} {'kills at (step)':24s} {'finished':14s} {'partial':8s} left behind by the kill(s)"]
     for t in trials:
-        lines.append(f"{t.stage:12s} {', '.join(f'{d:.2f}' for d in t.delays):24s} "
-                     f"{','.join('yes' if f else 'no' for f in t.finished):14s} {', '.join(sorted(t.leftovers)) or '-'}")
+        lines.append(f"{t.stage:12s} {', '.join(f'{d:.2f}' for d in t.points):24s} "
+                     f"{','.join('yes' if f else 'no' for f in t.finished):14s} {'yes' if t.partial else 'no':8s} "
+                     f"{', '.join(sorted(t.leftovers)) or '-'}")
     kinds = Counter(Path(x).name for t in trials for x in t.leftovers)
     lines.append("left-behind kinds: " + ", ".join(f"{k} x{n}" for k, n in sorted(kinds.items())))
     return "\n".join(lines)
@@ -155,10 +208,11 @@ def _report(trials: list[Trial]) -> str:
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """Two short demonstrations with black images (pixels do not matter to a crash)."""
+    """Two short demonstrations, frame-coded (coded camera images, rendered gels): a rerun that
+    took another image or computed another shear than the uninterrupted run changes bytes."""
     root = tmp_path_factory.mktemp("rec")
     with pytest.MonkeyPatch.context() as mp:
-        blank_rendering(mp)
+        coded_rendering(mp)
         recs = synthesize(root, tasks=("medicine", "gear"), episodes=2, time_scale=0.3, seed=5)
     return [s.path for s in recs]
 
@@ -171,22 +225,39 @@ def _ingest_cmd(recordings: list[Path], ws: Path) -> list[str]:
 def ingest_stage(recordings: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Stage:
     """The uninterrupted ingest (a subprocess, timed) and how a trial runs it again."""
     ws = tmp_path_factory.mktemp("ingest-ref") / "ws"
-    wall = _timed(_ingest_cmd(recordings, ws))
+    wall, steps, done_s = _progress(_ingest_cmd(recordings, ws), ws)
 
     def fresh(folder: Path) -> tuple[Path, list[str]]:
         return folder / "ws", _ingest_cmd(recordings, folder / "ws")
 
-    return Stage("ingest", fresh, _tree(ws), wall)
+    return Stage("ingest", fresh, _tree(ws), wall, steps, done_s)
+
+
+def _copy_tree(files: dict[str, bytes], root: Path) -> None:
+    for rel, data in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(data)
+
+
+@pytest.fixture(scope="module")
+def stats_stage(ingest_stage: Stage, tmp_path_factory: pytest.TempPathFactory) -> Stage:
+    """``tapvla stats`` on the ingested workspace (stats.json, the histograms)."""
+    ws = tmp_path_factory.mktemp("stats-ref") / "ws"
+    _copy_tree(ingest_stage.reference, ws)
+    wall, steps, done_s = _progress(_cli("stats", "-w", ws), ws)
+
+    def fresh(folder: Path) -> tuple[Path, list[str]]:
+        _copy_tree(ingest_stage.reference, folder / "ws")
+        return folder / "ws", _cli("stats", "-w", folder / "ws")
+
+    return Stage("stats", fresh, _tree(ws), wall, steps, done_s)
 
 
 @pytest.fixture(scope="module")
 def stats_workspace(ingest_stage: Stage, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An ingested workspace with its stats: the input of annotate."""
     ws = tmp_path_factory.mktemp("stats") / "ws"
-    ws.mkdir()
-    for rel, data in ingest_stage.reference.items():
-        (ws / rel).parent.mkdir(parents=True, exist_ok=True)
-        (ws / rel).write_bytes(data)
+    _copy_tree(ingest_stage.reference, ws)
     run_stats(ws)
     return ws
 
@@ -199,13 +270,13 @@ def _annotate_cmd(ws: Path) -> list[str]:
 def annotate_stage(stats_workspace: Path, tmp_path_factory: pytest.TempPathFactory) -> Stage:
     ws = tmp_path_factory.mktemp("annotate-ref") / "ws"
     shutil.copytree(stats_workspace, ws)
-    wall = _timed(_annotate_cmd(ws))
+    wall, steps, done_s = _progress(_annotate_cmd(ws), ws)
 
     def fresh(folder: Path) -> tuple[Path, list[str]]:
         shutil.copytree(stats_workspace, folder / "ws")
         return folder / "ws", _annotate_cmd(folder / "ws")
 
-    return Stage("annotate", fresh, _tree(ws), wall)
+    return Stage("annotate", fresh, _tree(ws), wall, steps, done_s)
 
 
 @pytest.fixture(scope="module")
@@ -224,12 +295,12 @@ def _export_cmd(ws: Path, out: Path, fmt: str) -> list[str]:
 
 def _export_stage(fmt: str, ws: Path, tmp: Path) -> Stage:
     out = tmp / "ds"
-    wall = _timed(_export_cmd(ws, out, fmt))
+    wall, steps, done_s = _progress(_export_cmd(ws, out, fmt), out)
 
     def fresh(folder: Path) -> tuple[Path, list[str]]:
         return folder / "ds", _export_cmd(ws, folder / "ds", fmt)
 
-    return Stage(f"export-{fmt.removeprefix('lerobot-')}", fresh, _tree(out), wall)
+    return Stage(f"export-{fmt.removeprefix('lerobot-')}", fresh, _tree(out), wall, steps, done_s)
 
 
 # --------------------------------------------------------------------------- the kill campaign
@@ -240,24 +311,27 @@ def _share(name: str) -> int:
 
 
 @pytest.mark.slow
-def test_killed_stages_rerun_to_byte_identical_output(ingest_stage: Stage, annotate_stage: Stage,
+def test_killed_stages_rerun_to_byte_identical_output(ingest_stage: Stage, stats_stage: Stage, annotate_stage: Stage,
                                                       annotated_workspace: Path, tmp_path: Path) -> None:
-    """>= 20 kills over ingest, annotate (with previews) and export (v3.0 and v2.1): every rerun
-    finishes and equals the uninterrupted run byte for byte, and no temporary survives it."""
-    stages = [ingest_stage, annotate_stage,
+    """>= 20 kills over ingest, stats, annotate (with previews) and export (v3.0 and v2.1), aimed by
+    each stage's progress: every rerun finishes and equals the uninterrupted run byte for byte, no
+    temporary survives it, and every stage had a kill that left part of its output."""
+    stages = [ingest_stage, stats_stage, annotate_stage,
               _export_stage("lerobot-v3", annotated_workspace, tmp_path / "ref-v3"),
               _export_stage("lerobot-v2.1", annotated_workspace, tmp_path / "ref-v21")]
     trials: list[Trial] = []
     for i, stage in enumerate(stages):
         trials += run_campaign(stage, _share(stage.name), tmp_path / "trials", KILL_SEED + i)
-    print("\n" + "\n".join(f"{s.name}: uninterrupted run {s.wall_s:.2f} s, {len(s.reference)} files" for s in stages))
+    print("\n" + "\n".join(f"{s.name}: uninterrupted run {s.wall_s:.2f} s, {len(s.reference)} files, "
+                            f"{len(s.steps)} written by it" for s in stages))
     report = _report(trials)
     print(report)
     if os.environ.get("TAPVLA_KILL_REPORT"):
         Path(os.environ["TAPVLA_KILL_REPORT"]).write_text(report + "\n")
     assert len(trials) >= min(KILL_TRIALS, 20)
-    killed = [f for t in trials for f in t.finished]
-    assert not all(killed), "every kill came after the end: the kill moments do not cover the runs"
+    for stage in stages:
+        mine = [t for t in trials if t.stage == stage.name]
+        assert any(t.partial for t in mine), f"{stage.name}: no kill left partial output; the kills miss the stage's writes"
 
 
 # --------------------------------------------------------------------------- the workspace lock
