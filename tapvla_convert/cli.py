@@ -161,7 +161,7 @@ def ingest(recordings: tuple[Path, ...], rig_path: Path, ws_root: Path, workers:
         jobs = [(p, ws.rig_path(), ws.root, ids[p], force, strict) for p in todo]
         results = [None] * len(jobs)
         with tqdm(total=len(jobs), unit="rec", desc="ingest", disable=None) as bar:
-            for i, res in run_units(ingest_job, jobs, executor):
+            for i, res in run_units(ingest_job, jobs, executor, [f"recording {p}" for p in todo]):
                 results[i] = res
                 bar.update(1)
     rows = [r for r in results if r is not None]
@@ -216,7 +216,7 @@ def annotate(ws_root: Path, workers: int, executor_kind: str, address: str | Non
         jobs = [(ws.root, e, force, not no_preview, mp4, arrows) for e in episodes]
         results = [None] * len(jobs)
         with tqdm(total=len(jobs), unit="episode", desc="annotate", disable=None) as bar:
-            for i, res in run_units(annotate_job, jobs, executor):
+            for i, res in run_units(annotate_job, jobs, executor, [f"episode {e}" for e in episodes]):
                 results[i] = res
                 bar.update(1)
     failed = 0

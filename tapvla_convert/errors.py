@@ -39,3 +39,7 @@ class ExportError(TapvlaError):
     """A dataset cannot be written (or would overwrite one without --overwrite)."""
 
     exit_code = 5
+
+
+class WorkerLostError(TapvlaError):
+    """A unit's worker process (or its node) was lost more times than a unit is retried."""

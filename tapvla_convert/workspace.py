@@ -43,6 +43,7 @@ import yaml
 from tapvla_convert import __version__
 from tapvla_convert.config import RigConfig
 from tapvla_convert.errors import WorkspaceError
+from tapvla_convert.util.lease import Lease, check_held, holding
 from tapvla_convert.util.resources import PKG_PREFIX, resolve_path
 
 FORMAT_VERSION = 1
@@ -99,6 +100,9 @@ def _tmp_for(path: Path) -> Path:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``path`` whole or not at all; inside a run, only while the run still holds its folder
+    (``util/lease.py``)."""
+    check_held()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_for(path)
     try:
@@ -106,6 +110,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        check_held()
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -119,6 +124,7 @@ class ParquetSink:
     """Streams record batches into a parquet file under a temporary name; ``commit`` renames it into place."""
 
     def __init__(self, path: Path, schema: pa.Schema, compression: str = "zstd") -> None:
+        check_held()
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = _tmp_for(path)
@@ -131,6 +137,7 @@ class ParquetSink:
 
     def commit(self) -> None:
         self._writer.close()
+        check_held()
         os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
@@ -251,8 +258,11 @@ class Workspace:
             raise WorkspaceError(f"{self.root / 'workspace.json'} cannot be read ({exc}); the workspace is damaged") from None
 
     @contextmanager
-    def lock(self, stage: str) -> Iterator[None]:
-        """Hold the workspace for one stage; a second run on the same workspace is refused."""
+    def lock(self, stage: str) -> Iterator[Lease]:
+        """Hold the workspace for one stage; a second run on the same workspace is refused. The lock
+        file names the holder and a fresh run token: the units of this run commit only while it is
+        there (``util/lease.py``), so a unit that outlives a killed run cannot write into the next.
+        On the way out, what this run's lost workers left half-written is removed."""
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / ".lock"
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -261,14 +271,22 @@ class Workspace:
                 # flock dies with its process: a lock left by a killed run is simply taken over.
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = os.pread(fd, 300, 0).decode(errors="replace").strip()
+                holder = os.pread(fd, 1000, 0).decode(errors="replace").strip()
                 raise WorkspaceError(f"workspace {self.root} is in use by another run ({holder or 'holder unknown'}); "
                                      "wait for it to finish, or stop that process, then run again") from None
             since = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+            lease = Lease.new(str(path))
             os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{stage} by pid {os.getpid()} on {socket.gethostname()} since {since}".encode(), 0)
+            os.pwrite(fd, lease.stamp(f"{stage} by pid {os.getpid()} on {socket.gethostname()} since {since}").encode(), 0)
+            os.fsync(fd)  # a unit on another node reads it through the shared file system
             self.clean_temporaries()
-            yield
+            try:
+                with holding([lease]):
+                    yield lease
+            finally:
+                # A pool worker or Ray task killed mid-unit leaves temporaries (its unit was redone under
+                # other names); the run's own writers are all finished or gone by now.
+                self.clean_temporaries()
         finally:
             os.close(fd)
 

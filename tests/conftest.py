@@ -5,9 +5,10 @@ from __future__ import annotations
 import os
 import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -327,3 +328,21 @@ def tree_bytes(root: Path) -> dict[str, bytes]:
 def differing(a: dict[str, bytes], b: dict[str, bytes]) -> list[str]:
     """The paths that are in only one of ``a`` and ``b``, or whose bytes differ."""
     return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+
+
+@pytest.fixture(scope="session")
+def ray_cluster() -> Iterator[Any]:
+    """One local Ray cluster for the session (``ray.init(num_cpus=2)``, shut down at the end), shared by
+    the tests that run Ray tasks (test_ray.py, test_faults.py). Without Ray: skip, or fail under
+    TAPVLA_REQUIRE_RAY=1 (CI)."""
+    try:
+        import ray
+    except ImportError:
+        why = "Ray is not installed: pip install 'tapvla-convert[ray]' (scripts/setup.sh does)"
+        if os.environ.get("TAPVLA_REQUIRE_RAY") == "1":  # CI: these tests must run
+            pytest.fail(f"TAPVLA_REQUIRE_RAY=1 but {why}")
+        pytest.skip(why)
+    # address="local": a cluster of its own, never one a user's `ray start` left running
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning")
+    yield ray
+    ray.shutdown()

@@ -10,7 +10,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pytest
 from click.testing import CliRunner
@@ -24,21 +24,6 @@ from tapvla_convert.errors import WorkspaceError  # noqa: E402
 from tapvla_convert.run import RayExecutor, run_units  # noqa: E402
 from tapvla_convert.synth import default_rig_path  # noqa: E402
 from tapvla_convert.workspace import Workspace, safe_name  # noqa: E402
-
-
-@pytest.fixture(scope="session")
-def ray_cluster() -> Iterator[Any]:
-    """One local Ray cluster for the session: ``ray.init(num_cpus=2)``; shut down at the end."""
-    try:
-        import ray
-    except ImportError:
-        why = "Ray is not installed: pip install 'tapvla-convert[ray]' (scripts/setup.sh does)"
-        if os.environ.get("TAPVLA_REQUIRE_RAY") == "1":  # CI: these tests must run
-            pytest.fail(f"TAPVLA_REQUIRE_RAY=1 but {why}")
-        pytest.skip(why)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="warning")
-    yield ray
-    ray.shutdown()
 
 
 def _invoke(*args: str) -> None:

@@ -183,7 +183,8 @@ def export_dataset(ws_root: Path | Sequence[Path], out: Path, *, fmt: str = "ler
         try:
             ready: dict[int, EncodedEpisode] = {}
             merged = 0
-            for i, encoded in run_units(encode_episode, jobs, executor):
+            (tmp / UNITS_DIR).mkdir(parents=True, exist_ok=True)  # the units make only their own folder in it
+            for i, encoded in run_units(encode_episode, jobs, executor, [f"episode {eid}" for _, eid, _ in units]):
                 ready[i] = encoded
                 while merged in ready:  # merge in dataset order as soon as the next episode is encoded
                     ws, eid, _ = units[merged]
@@ -201,5 +202,5 @@ def export_dataset(ws_root: Path | Sequence[Path], out: Path, *, fmt: str = "ler
             if isinstance(exc, OSError):
                 raise _write_error(exc, what, out) from None
             raise
-    _move_into_place(tmp, out)
+        _move_into_place(tmp, out)  # still holding the workspaces: no run of another stage sees a half-swap
     return ExportSummary(out, len(writer.episodes), writer.total_frames, len(writer.tasks), [v.key for v in views])

@@ -36,6 +36,7 @@ from tapvla_convert.ingest.results import EpisodeResult, IngestOptions, Recordin
 from tapvla_convert.ingest.streams import Series, Stream, check_topics, joint_values, message_stamp, scalar_value, streams_of
 from tapvla_convert.sources import open_recording
 from tapvla_convert.sources.base import Recording, Stamp
+from tapvla_convert.sources.file_state import FileState, check_unchanged, file_state, still_recording_hint
 from tapvla_convert.tactile import ShearEstimator
 from tapvla_convert.workspace import Workspace, disk_full_message, file_digest, is_disk_full, safe_name, sha256_json, write_parquet
 
@@ -53,6 +54,7 @@ def ingest_recording(path: Path, cfg: RigConfig, ws: Workspace, recording_id: st
     path = Path(path)
     result = RecordingResult(path, recording_id, "failed")
     try:
+        state = file_state(path)  # before the hash: a recorder still writing the file is caught at the end
         key = {"recording_xxh3": file_digest(path) if path.is_file() else _dir_digest(path), "params": params_key(cfg)}
         manifest = ws.read_manifest(STAGE, recording_id)
         if not options.force and ws.manifest_complete(manifest, key):
@@ -66,7 +68,7 @@ def ingest_recording(path: Path, cfg: RigConfig, ws: Workspace, recording_id: st
             if options.strict and result.warnings:
                 raise RecordingError(f"{result.warnings[0]}. Refused (--strict); it was ingested before without --strict")
             return result
-        _run(path, cfg, ws, recording_id, key, result, options.strict, options.single_pass)
+        _run(path, cfg, ws, recording_id, key, result, state, options.strict, options.single_pass)
         result.status = "done"
     except TapvlaError as exc:
         result.error = str(exc)
@@ -82,12 +84,12 @@ def _dir_digest(path: Path) -> str:
 
 
 def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict[str, Any], result: RecordingResult,
-         strict: bool = False, single_pass: bool = True) -> None:
+         state: FileState, strict: bool = False, single_pass: bool = True) -> None:
     timings = result.timings
     streams = streams_of(cfg)
     with open_recording(path, cfg.msg_paths, strict=strict) as rec:
         if rec.damage:
-            result.warnings.append(rec.damage)
+            result.warnings.append(rec.damage + still_recording_hint(state))
         check_topics(path, rec.topics(), cfg)
         metadata = rec.metadata()
         task = cfg.task.task_for(path, metadata)
@@ -113,6 +115,15 @@ def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict
             if one is not None:
                 one.abort()
             raise
+    try:
+        check_unchanged(path, state)
+    except RecordingError:
+        for f in files:  # complete files, but of no consistent recording: the manifest never names them
+            f.unlink(missing_ok=True)
+        for folder in sorted({d for f in files for d in (f.parent, f.parent.parent)}, key=lambda d: -len(d.parts)):
+            if folder.is_relative_to(ws.root / "episodes") and folder != ws.root / "episodes" and not any(folder.iterdir()):
+                folder.rmdir()
+        raise
     episodes = [EpisodeResult(eid, n, task) for eid, n in plan.episode_sizes(recording_id)]
     result.episodes = episodes
     warnings = episode_warnings(cfg, plan, [e.id for e in episodes])

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from tapvla_convert.errors import RecordingError
+from tapvla_convert.sources.file_state import check_unchanged, file_state
 from tapvla_convert.sources import Recording, decode_image, field_value, open_recording
 from tapvla_convert.util.image_size import encoded_size
 from tapvla_convert.sources.decode import is_compressed_image
@@ -108,8 +109,11 @@ class InspectReport:
 
 def inspect_recording(path: Path, msg_paths: Sequence[Path] = (), strict: bool = False) -> InspectReport:
     """Open ``path`` and report on every topic (see the module doc); a damaged file's report says so (``strict``: fails)."""
+    state = file_state(Path(path))
     with open_recording(Path(path), msg_paths, strict=strict) as rec:
-        return _inspect(rec)
+        report = _inspect(rec)
+    check_unchanged(Path(path), state, "inspect")
+    return report
 
 
 def _inspect(rec: Recording) -> InspectReport:
