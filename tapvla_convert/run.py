@@ -80,7 +80,10 @@ def _title(text: str) -> None:
 
 
 # --- the process pool's worker side: set up by the initializer, one call per unit ---------------
-_running: Any = None  # per job index: the pid of the worker running it (0: none); shared memory
+# Shared memory, plain stores (a killed worker holds no lock of it): per job index the pid of the
+# worker running it (0: none), and whether this pool's workers have started any unit.
+_running: Any = None
+_started: Any = None
 
 
 def _die_with_parent() -> None:
@@ -96,16 +99,17 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _pool_init(threads: int, running: Any) -> None:
-    global _running
+def _pool_init(threads: int, running: Any, started: Any) -> None:
+    global _running, _started
     _die_with_parent()
-    _running = running
+    _running, _started = running, started
     limit_threads(threads)
     _title("tapvla-idle")
 
 
 def _pool_unit(fn: Callable[..., Any], index: int, job: tuple[Any, ...], leases: tuple[Lease, ...]) -> Any:
     _running[index] = os.getpid()
+    _started[0] = 1
     _title("tapvla-unit")
     try:
         with holding(leases):
@@ -133,15 +137,16 @@ class LocalExecutor:
                 yield i, fn(*job)
             return
         ctx = multiprocessing.get_context("spawn")
-        running = ctx.Array("q", len(jobs), lock=False)  # plain stores: a killed worker holds no lock of it
+        running = ctx.Array("q", len(jobs), lock=False)
+        started = ctx.Array("b", 1, lock=False)
         todo = dict(enumerate(jobs))
         lost: Counter[int] = Counter()
         leases = held()
         label = _names(jobs, names)
         while todo:
             pool = ProcessPoolExecutor(max_workers=min(self.workers, len(todo)), mp_context=ctx, initializer=_pool_init,
-                                       initargs=(per_worker(self.workers, self.threads), running))
-            broken, finished = False, 0
+                                       initargs=(per_worker(self.workers, self.threads), running, started))
+            broken, started[0] = False, 0
             try:
                 futures: dict[Future[Any], int] = {pool.submit(_pool_unit, fn, i, job, leases): i for i, job in todo.items()}
                 workers = dict(getattr(pool, "_processes", None) or {})  # pid -> Process, for how one ended
@@ -156,24 +161,23 @@ class LocalExecutor:
                             broken = True
                             continue
                         del todo[i]
-                        finished += 1
                         yield i, result
             finally:
                 # On an error (or a consumer that stops early) drop what has not started yet.
                 pool.shutdown(wait=True, cancel_futures=True)
             if broken:
-                self._lost(running, todo, workers, lost, label, finished)
+                self._lost(running, todo, workers, lost, label, bool(started[0]))
 
     @staticmethod
     def _lost(running: Any, todo: dict[int, Any], workers: dict[int, Any], lost: Counter[int], label: list[str],
-              finished: int) -> None:
+              started: bool) -> None:
         """A worker died and the pool with it: blame the units whose worker died on its own (the others
         were stopped by the pool, SIGTERM), warn, and fail a unit lost ``ATTEMPTS`` times."""
         in_flight = {i: int(running[i]) for i in todo if running[i]}
         for i in in_flight:
             running[i] = 0
         dead = {pid: p.exitcode for pid, p in workers.items() if p.exitcode not in (None, -signal.SIGTERM)}
-        if not in_flight and not finished:  # the workers die before they run anything: a new pool would too
+        if not started:  # the workers die before they run anything: a new pool's would too
             how = ", ".join(f"pid {pid} {_ended(code)}" for pid, code in dead.items()) or "how is unknown"
             raise WorkerLostError(f"the worker processes died before running any unit ({how}); run with --workers 1 "
                                   "to see the error in this process")

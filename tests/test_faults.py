@@ -178,7 +178,8 @@ def units_done(stage: str, root: Path, stdout: Path) -> int:
 def kill_a_busy_worker(case: Case, unit_s: float, root: Path, cmd: list[str], point: float, rng: np.random.Generator,
                        folder: Path) -> Trial:
     """Run ``cmd``; once ``int(point)`` units are done and the fraction ``point % 1`` of a unit's time
-    (``unit_s``, as the uninterrupted run took) has passed, SIGKILL the first worker seen holding a unit."""
+    (``unit_s``, as the uninterrupted run took) has passed, SIGKILL the first worker seen holding a unit.
+    A run faster than the uninterrupted one is caught at the latest in its last unit (one worker left busy)."""
     trial = Trial(case, point)
     done, delay = int(point), (point % 1) * unit_s
     out, log = folder / "stdout.txt", folder / "stderr.txt"
@@ -186,15 +187,18 @@ def kill_a_busy_worker(case: Case, unit_s: float, root: Path, cmd: list[str], po
         proc = subprocess.Popen(cmd, stdout=o, stderr=err, start_new_session=True, env=_ENV)
     start = time.monotonic()
     armed: float | None = None  # when the aimed moment comes
+    peak = 0  # the most workers seen busy at once
     try:
         while proc.poll() is None:
             now = time.monotonic()
             assert now - start < hang_s(600), f"{cmd[3]} hung"
-            if armed is None and units_done(case.stage, root, out) >= done:
-                armed = now + delay
-            if trial.killed is None and armed is not None and now >= armed:
+            if trial.killed is None:
+                if armed is None and units_done(case.stage, root, out) >= done:
+                    armed = now + delay
                 busy = busy_workers(case.executor, proc.pid)
-                if busy:
+                peak = max(peak, len(busy))
+                draining = peak >= 2 and len(busy) == 1  # the last unit: the run got ahead of the aim
+                if busy and ((armed is not None and now >= armed) or draining):
                     victim = int(rng.choice(busy))
                     try:
                         os.kill(victim, signal.SIGKILL)
@@ -286,6 +290,7 @@ def _run_ok(cmd: list[str]) -> None:
     assert res.returncode == 0, res.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_a_killed_driver_takes_its_pool_workers_along(stats_workspace: Path, tmp_path: Path) -> None:
     """kill -9 of ``tapvla annotate --workers 2`` alone (not its process group): its pool workers die
     with it instead of finishing their units and the queued ones; the rerun completes the workspace."""
@@ -344,13 +349,16 @@ def test_ray_tasks_of_a_killed_driver_commit_nothing_into_the_rerun(ray_cluster:
     assert not _temporaries(ws)
 
 
-def test_a_unit_whose_run_was_taken_over_commits_nothing_more(stats_workspace: Path, tmp_path: Path,
+def test_a_unit_whose_run_was_taken_over_commits_nothing_more(pipeline_workspace: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """A unit of a run that is gone (its lease is in ``.lock``) starts; a new run takes the workspace
     after the unit's first file: the unit keeps that complete file, starts no other, writes no
     manifest and leaves no temporary; a unit started after the takeover writes nothing at all."""
     ws = tmp_path / "ws"
-    shutil.copytree(stats_workspace, ws)
+    shutil.copytree(pipeline_workspace, ws)
+    shutil.rmtree(ws / "annotate")  # the session's workspace is annotated: undo that
+    for folder in (ws / "episodes").glob("*/annotation"):
+        shutil.rmtree(folder)
     workspace = Workspace.open(ws)
     with workspace.lock("annotate") as lease:  # the run that is killed later: its token stays in .lock
         pass
