@@ -73,13 +73,17 @@ def _executor_options(fn):  # type: ignore[no-untyped-def]
               help="Rig config to record (default: the paper rig, examples/paper_rig.yaml).")
 @click.option("--time-scale", type=float, default=1.0, show_default=True,
               help="Stretch (>1) or compress (<1) every phase of the demonstration.")
+@click.option("--rounds", type=int, default=1, show_default=True,
+              help="Do the demonstration this many times in one episode, the arm going home between rounds "
+                   "(a long episode: 47 rounds are about 10 minutes).")
 @click.option("--franka-state", is_flag=True, help="Also publish franka_msgs/FrankaState (ROS 1 field names).")
 @click.option("--intrinsics", multiple=True, metavar="CAMERA=FILE",
               help="camera_info YAML for a camera whose config reads a CameraInfo topic.")
 @click.option("--sheet", type=click.Path(path_type=Path, dir_okay=False),
               help="Also write a PNG contact sheet: every view with the ground-truth sensor grid, both gels.")
 def synth(out: Path, tasks: tuple[str, ...], variants: tuple[str, ...], episodes: int, fmt: str, seed: int,
-          rig_path: Path | None, time_scale: float, franka_state: bool, intrinsics: tuple[str, ...], sheet: Path | None) -> None:
+          rig_path: Path | None, time_scale: float, rounds: int, franka_state: bool, intrinsics: tuple[str, ...],
+          sheet: Path | None) -> None:
     """Record synthetic demonstrations of the paper's tasks, with ground truth beside each file."""
     from tapvla_convert.synth import TASKS, synthesize
     from tapvla_convert.synth.sheet import contact_sheet
@@ -90,7 +94,7 @@ def synth(out: Path, tasks: tuple[str, ...], variants: tuple[str, ...], episodes
 
     click.echo(f"recording {episodes} episode(s) to {out}")
     summaries = synthesize(out, rig_path=rig_path, tasks=tasks or tuple(TASKS), variants=variants or None, episodes=episodes,
-                           fmt=fmt, seed=seed, time_scale=time_scale, franka_state=franka_state,
+                           fmt=fmt, seed=seed, time_scale=time_scale, rounds=rounds, franka_state=franka_state,
                            camera_info=_parse_intrinsics(intrinsics), snapshot=sheet is not None, progress=report)
     topics: dict[str, int] = {}
     for s in summaries:

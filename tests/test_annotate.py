@@ -342,3 +342,44 @@ def test_thin_lines_survive_drawing_at_the_policy_size() -> None:
     row = small[int(round(100 * 224 / 480 + (224 / 480 - 1) / 2))]
     assert (row.sum(axis=1) > 0).sum() >= int(200 * 224 / 640) - 2
     assert draw_segments(img, segs, lut).shape == img.shape
+
+
+def test_segment_tables_are_built_and_read_through_numpy_as_through_python_lists(tmp_path: Path) -> None:
+    """segments_table and read_segments avoid Python floats (memory flat in the episode's length):
+    the same parquet bytes as the lists-of-floats table, and the same segments read back."""
+    import io
+
+    import pyarrow as pa
+
+    from tapvla_convert.annotate.stage import SEGMENT_SCHEMA, segments_table
+    from tapvla_convert.workspace import Workspace
+
+    def by_lists(frame_index: np.ndarray, segs: list[FrameSegments]) -> pa.Table:
+        cols = [pa.array(frame_index, pa.int64())]
+        for get in (lambda s: s.start[:, 0], lambda s: s.start[:, 1], lambda s: s.end[:, 0], lambda s: s.end[:, 1],
+                    lambda s: s.value):
+            cols.append(pa.array([get(s).tolist() for s in segs], pa.list_(pa.float64())))
+        cols.append(pa.array([s.cell.tolist() if s.cell is not None else [] for s in segs], pa.list_(pa.int32())))
+        return pa.table(cols, schema=SEGMENT_SCHEMA)
+
+    rng = np.random.default_rng(0)
+    segs = []
+    for i in range(200):
+        m = int(rng.integers(0, 6)) * (i % 3)
+        segs.append(FrameSegments(rng.normal(size=(m, 2)), rng.normal(size=(m, 2)), rng.random(m), rng.integers(0, 96, m)))
+    for part in (segs, segs[:1], []):
+        fi = np.arange(len(part), dtype=np.int64)
+        a, b = io.BytesIO(), io.BytesIO()
+        pq.write_table(by_lists(fi, part), a)
+        pq.write_table(segments_table(fi, part), b)
+        assert a.getvalue() == b.getvalue()
+    ws = Workspace.__new__(Workspace)
+    ws.root = tmp_path
+    (tmp_path / "episodes" / "e" / "annotation").mkdir(parents=True)
+    pq.write_table(segments_table(np.arange(200, dtype=np.int64), segs), tmp_path / "episodes" / "e" / "annotation" / "cam.parquet")
+    back = read_segments(ws, "e", "cam")
+    assert sorted(back) == list(range(200))
+    for i, s in enumerate(segs):
+        got = back[i]
+        for x, y in ((got.start, s.start), (got.end, s.end), (got.value, s.value), (got.cell, s.cell)):
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y)

@@ -37,3 +37,17 @@ def test_aggregate_is_the_stats_of_the_union() -> None:
     assert np.allclose(agg["mean"], both.mean(0)) and np.allclose(agg["std"], both.std(0))
     assert np.allclose(agg["min"], both.min(0)) and np.allclose(agg["max"], both.max(0))
     assert agg["count"].tolist() == [100]
+
+
+def test_image_stats_of_images_given_one_at_a_time_are_those_of_the_list() -> None:
+    # The export keeps only the histograms of its sample (memory flat in the episode's length).
+    rng = np.random.default_rng(1)
+    imgs = [rng.integers(0, 256, (240, 320, 3), dtype=np.uint8) for _ in range(5)] + \
+        [rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for _ in range(3)]
+    acc = fs.ImageStats()
+    for img in imgs:
+        acc.add(img)
+    got, want = acc.result(), fs.image_stats(imgs)
+    assert got.keys() == want.keys()
+    for k in want:
+        assert np.array_equal(got[k], want[k]), k

@@ -701,3 +701,54 @@ def test_cli_synth_refuses_bad_input_cleanly(args: list[str], message: str, tmp_
     assert "Traceback" not in result.output
     assert "error:" in result.output and message.format(tmp=tmp_path) in result.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.yaml"]  # nothing written
+
+
+# --------------------------------------------------------------------------- long episodes (rounds)
+
+
+def test_rounds_make_one_long_episode_of_repeated_demonstrations(tmp_path: Path, paper_rig_geometry: RigGeometry) -> None:
+    """rounds=3: three demonstrations back to back, the arm home at every round's edge, the
+    stamps of the whole recording, each later round's images those of the first round."""
+    from tapvla_convert.synth import synthesize
+    from tapvla_convert.synth.scenario import HOME_Q, ROUND_GRAIN_S
+
+    (s,) = synthesize(tmp_path / "long.mcap", tasks=("medicine",), variants=("full",), time_scale=0.2, seed=1, rounds=3)
+    plan = plan_episode(paper_rig_geometry, "medicine", "full", 1, 0.2, return_home=True)
+    round_s = plan.duration_s
+    assert round_s / ROUND_GRAIN_S == pytest.approx(round(round_s / ROUND_GRAIN_S), abs=1e-9)
+    assert s.duration_s == pytest.approx(3 * round_s)
+    # Without return_home the demonstration itself is the same plan (nothing more drawn).
+    short = plan_episode(paper_rig_geometry, "medicine", "full", 1, 0.2)
+    assert {k: v for k, v in plan.phase_start_s.items() if k not in ("return", "end")} == \
+        {k: v for k, v in short.phase_start_s.items() if k != "end"}
+    assert plan.phase_start_s["return"] == short.phase_start_s["end"]
+    g = GroundTruth.for_recording(s.path)
+    assert (g.meta["rounds"], g.meta["round_s"], g.meta["duration_s"]) == (3, round_s, s.duration_s)
+    scen = Scenario(paper_rig_geometry, plan, rounds=3)
+    edges = np.array([0.0, round_s, 2 * round_s, 3 * round_s])
+    assert np.allclose(scen.joint_positions(edges), HOME_Q, atol=1e-9)
+    assert np.allclose(scen.joint_positions(edges[:3] + 0.3), scen.joint_positions(np.full(3, 0.3)))
+    t0 = g.meta["t0_ns"]
+    changes = (np.array([scen.t_close, scen.t_open])[None] + round_s * np.arange(3)[:, None]).ravel()
+    assert g["command/change_ns"].tolist() == (t0 + np.round(changes * 1e9).astype(np.int64)).tolist()
+    msgs = read_rosbags(s.path)
+    for topic, rate in (("/gelsight_left/image_raw", 25), ("/camera_left/color/image_raw/compressed", 30)):
+        got = msgs[topic]
+        stamps = np.array([stamp_ns(m) for _, _, m in got])
+        assert np.all(np.diff(stamps) > 0) and stamps[-1] - t0 > 2.9 * round_s * 1e9
+        per_round = round(round_s * rate)
+        assert 2 * per_round < len(got) <= 3 * per_round  # the last round ends at the recording's end
+        first = [bytes(m.data) for _, _, m in got[:per_round]]
+        assert [bytes(m.data) for _, _, m in got[per_round:2 * per_round]] == first
+    # The joints are those of the whole recording, at their own stamps.
+    t = (g["joint/t_ns"] - t0) / 1e9
+    assert t[-1] > 2.9 * round_s and np.allclose(g["joint/q"], scen.joint_positions(t))
+
+
+def test_rounds_below_one_are_refused(tmp_path: Path) -> None:
+    from tapvla_convert.errors import ConfigError
+    from tapvla_convert.synth import synthesize
+
+    with pytest.raises(ConfigError, match="--rounds"):
+        synthesize(tmp_path / "x.mcap", tasks=("medicine",), rounds=0)
+    assert not any(tmp_path.iterdir())

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import cv2
 import numpy as np
@@ -41,58 +41,131 @@ def geometry_for(cfg: RigConfig, ingest_manifest: dict[str, Any]) -> RigGeometry
     return rig_geometry(cfg, info)
 
 
+#: Frames per batch of the projection (element-wise: any batch gives the same numbers); bounds
+#: its temporaries, which grow with the episode's length otherwise.
+BATCH_FRAMES = 256
+
+
+def _list_array(lengths: np.ndarray, values: np.ndarray, type_: pa.DataType) -> pa.ListArray:
+    offsets = np.zeros(lengths.size + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    return pa.ListArray.from_arrays(pa.array(offsets, pa.int32()), pa.array(values, type_))
+
+
 def segments_table(frame_index: np.ndarray, segs: list[FrameSegments]) -> pa.Table:
+    """One row per frame (the lists built from numpy, not Python floats: the same table)."""
     cols = [pa.array(frame_index, pa.int64())]
-    for get in (lambda s: s.start[:, 0], lambda s: s.start[:, 1], lambda s: s.end[:, 0], lambda s: s.end[:, 1], lambda s: s.value):
-        cols.append(pa.array([get(s).tolist() for s in segs], pa.list_(pa.float64())))
-    cols.append(pa.array([s.cell.tolist() if s.cell is not None else [] for s in segs], pa.list_(pa.int32())))
+    lengths = np.array([len(s.value) for s in segs], dtype=np.int64)
+    empty = np.zeros((0, 2))
+    start = np.concatenate([s.start.reshape(-1, 2) for s in segs] or [empty])
+    end = np.concatenate([s.end.reshape(-1, 2) for s in segs] or [empty])
+    value = np.concatenate([np.asarray(s.value, dtype=np.float64).ravel() for s in segs] or [np.zeros(0)])
+    for values in (start[:, 0], start[:, 1], end[:, 0], end[:, 1], value):
+        cols.append(_list_array(lengths, np.ascontiguousarray(values, dtype=np.float64), pa.float64()))
+    cells = [s.cell if s.cell is not None else np.zeros(0, np.int64) for s in segs]
+    cols.append(_list_array(np.array([len(c) for c in cells], dtype=np.int64),
+                            np.concatenate(cells or [np.zeros(0, np.int64)]).astype(np.int32), pa.int32()))
     return pa.table(cols, schema=SEGMENT_SCHEMA)
 
 
 def read_segments(ws: Workspace, episode_id: str, camera: str) -> dict[int, FrameSegments]:
     """The stored segments of one camera, by frame index."""
+    return dict(iter_segments(ws, episode_id, camera))
+
+
+def iter_segments(ws: Workspace, episode_id: str, camera: str, batch: int = 256) -> Iterator[tuple[int, FrameSegments]]:
+    """``(frame_index, segments)`` of one camera in stored order, ``batch`` frames decoded at a time:
+    what a consumer that goes through the episode once (the export) holds stays flat in its length."""
     path = ws.episode_dir(episode_id) / "annotation" / f"{safe_name(camera)}.parquet"
     if not path.is_file():
         raise WorkspaceError(f"episode {episode_id} has no annotation for camera {camera}; run `tapvla annotate -w {ws.root}`")
-    t = pq.read_table(path).to_pydict()
-    out = {}
-    for i, fi in enumerate(t["frame_index"]):
-        out[fi] = FrameSegments(np.stack([t["x0"][i], t["y0"][i]], -1).reshape(-1, 2),
-                                np.stack([t["x1"][i], t["y1"][i]], -1).reshape(-1, 2), np.asarray(t["value"][i], dtype=np.float64),
-                                np.asarray(t["cell"][i], dtype=np.int64))
-    return out
+    for t in pq.ParquetFile(path).iter_batches(batch_size=batch):
+        # Through numpy, not Python lists (an episode's segments are millions of numbers): the
+        # segments of every frame are views into each column's values.
+        cols = {}
+        for name in ("x0", "y0", "x1", "y1", "value", "cell"):
+            arr = t.column(name)
+            offsets = arr.offsets.to_numpy()
+            values = arr.values.to_numpy(zero_copy_only=False)
+            cols[name] = (offsets - offsets[0], values[offsets[0]:offsets[-1]] if len(offsets) else values)
+        offsets = cols["x0"][0]
+        if any(not np.array_equal(cols[c][0], offsets) for c in ("y0", "x1", "y1", "value")):
+            raise WorkspaceError(f"{path}: the segment ends of a frame differ in number; run `tapvla annotate -w {ws.root} --force`")
+        start = np.stack([cols["x0"][1], cols["y0"][1]], -1).astype(np.float64, copy=False)
+        end = np.stack([cols["x1"][1], cols["y1"][1]], -1).astype(np.float64, copy=False)
+        value = cols["value"][1].astype(np.float64)
+        cell_offsets, cell = cols["cell"][0], cols["cell"][1].astype(np.int64)
+        for i, fi in enumerate(t.column("frame_index").to_pylist()):
+            a, b = offsets[i], offsets[i + 1]
+            yield fi, FrameSegments(start[a:b], end[a:b], value[a:b], cell[cell_offsets[i]:cell_offsets[i + 1]])
+
+
+def _column(frames: pa.Table, name: str, dtype: type) -> np.ndarray:
+    """A column as numpy (a list column: one row per frame), through arrow's buffers rather than
+    Python objects when it has no nulls: the same numbers."""
+    col = frames.column(name).combine_chunks()
+    if col.null_count == 0 and pa.types.is_fixed_size_list(col.type) and col.values.null_count == 0:
+        return col.flatten().to_numpy(zero_copy_only=False).astype(dtype).reshape(len(col), col.type.list_size)
+    if col.null_count == 0 and not pa.types.is_nested(col.type):
+        return col.to_numpy(zero_copy_only=False).astype(dtype)
+    return np.asarray(col.to_pylist(), dtype=dtype)
 
 
 def frame_inputs(cfg: RigConfig, frames: pa.Table, camera: str) -> tuple[np.ndarray, np.ndarray | None]:
     """Joint positions and gripper width at each frame's image of ``camera``."""
-    q = np.asarray(frames.column(f"camera_joint_positions.{camera}").to_pylist(), dtype=np.float64)
+    q = _column(frames, f"camera_joint_positions.{camera}", np.float64)
     wcol = f"camera_gripper_width.{camera}"
-    width = np.asarray(frames.column(wcol).to_pylist(), dtype=np.float64) if wcol in frames.column_names else None
+    width = _column(frames, wcol, np.float64) if wcol in frames.column_names else None
     return q, width
 
 
 def pooled_of(cfg: RigConfig, frames: pa.Table) -> dict[str, np.ndarray]:
     out = {}
     for t in cfg.tactile:
-        flat = np.asarray(frames.column(f"shear.{t.name}").to_pylist(), dtype=np.float32)
+        flat = _column(frames, f"shear.{t.name}", np.float32)
         out[t.name] = flat.reshape(-1, t.grid_rows, t.grid_cols, 2)
     return out
 
 
-def episode_segments(cfg: RigConfig, geometry: RigGeometry, frames: pa.Table, scale: Scale) -> dict[str, list[FrameSegments]]:
-    """Every camera's segments for every frame of an episode (batched FK and projection)."""
+@dataclass
+class EpisodeInputs:
+    """What every camera's segments of one episode share: the gels, their lifted vectors, validity."""
+
+    sensors: list[Any]
+    lifted: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+    valid: dict[str, np.ndarray]
+
+
+def episode_inputs(cfg: RigConfig, geometry: RigGeometry, frames: pa.Table, scale: Scale) -> EpisodeInputs:
     sensors = [geometry.sensors[t.name] for t in cfg.tactile]
-    lifted = lift_all(sensors, pooled_of(cfg, frames), scale)
     valid = {t.name: np.asarray(frames.column(f"tactile_valid.{t.name}").to_pylist(), dtype=bool)
              for t in cfg.tactile if f"tactile_valid.{t.name}" in frames.column_names}
-    out = {}
-    for cam in cfg.cameras:
-        q, width = frame_inputs(cfg, frames, cam.name)
-        poses = geometry.poses(q, width)
-        mounted = geometry.cameras[cam.name]
-        out[cam.name] = view_segments(mounted, sensors, poses[f"camera:{cam.name}"],
-                                      {s.name: poses[f"sensor:{s.name}"] for s in sensors}, lifted, valid)
-    return out
+    return EpisodeInputs(sensors, lift_all(sensors, pooled_of(cfg, frames), scale), valid)
+
+
+def camera_segments(cfg: RigConfig, geometry: RigGeometry, frames: pa.Table, inputs: EpisodeInputs,
+                    camera: str) -> list[FrameSegments]:
+    """One camera's segments for every frame (batched FK; the projection in batches of
+    ``BATCH_FRAMES``, element-wise, so the numbers are those of one batch)."""
+    n = frames.num_rows
+    q, width = frame_inputs(cfg, frames, camera)
+    poses = geometry.poses(q, width)
+    mounted = geometry.cameras[camera]
+    sensors = inputs.sensors
+    per_frame: list[FrameSegments] = []
+    for a in range(0, n, BATCH_FRAMES):
+        part = slice(a, min(a + BATCH_FRAMES, n))
+        per_frame += view_segments(mounted, sensors, poses[f"camera:{camera}"][part],
+                                   {s.name: poses[f"sensor:{s.name}"][part] for s in sensors},
+                                   {k: (st, e[part], v[part]) for k, (st, e, v) in inputs.lifted.items()},
+                                   {k: v[part] for k, v in inputs.valid.items()})
+    return per_frame
+
+
+def episode_segments(cfg: RigConfig, geometry: RigGeometry, frames: pa.Table, scale: Scale) -> dict[str, list[FrameSegments]]:
+    """Every camera's segments for every frame of an episode (batched FK and projection)."""
+    inputs = episode_inputs(cfg, geometry, frames, scale)
+    return {cam.name: camera_segments(cfg, geometry, frames, inputs, cam.name) for cam in cfg.cameras}
 
 
 @dataclass
@@ -119,19 +192,28 @@ def annotate_job(ws_root: Path, episode_id: str, force: bool, preview: bool, mp4
         if not force and ws.manifest_complete(ws.read_manifest(STAGE, episode_id), key):
             return AnnotateResult(episode_id, "skipped", frames.num_rows)
         geometry = geometry_for(cfg, manifest)
-        segs = episode_segments(cfg, geometry, frames, scale)
+        inputs = episode_inputs(cfg, geometry, frames, scale)
         files = []
         fi = np.asarray(frames.column("frame_index").to_pylist(), dtype=np.int64)
-        for cam, per_frame in segs.items():
-            path = ws.episode_dir(episode_id) / "annotation" / f"{safe_name(cam)}.parquet"
+        # One camera at a time: only its segments are held, and of them only the preview's moments kept.
+        moments = _moments(frames.num_rows)
+        kept: dict[str, dict[int, FrameSegments]] = {}
+        n = 0
+        for cam in cfg.cameras:
+            per_frame = camera_segments(cfg, geometry, frames, inputs, cam.name)
+            path = ws.episode_dir(episode_id) / "annotation" / f"{safe_name(cam.name)}.parquet"
             write_parquet(path, segments_table(fi, per_frame))
             files.append(path)
+            n += sum(len(s.value) for s in per_frame)
+            kept[cam.name] = {k: per_frame[k] for k in moments} if preview else {}
+            del per_frame
+        del inputs
         if preview:
             lut = colormap_lut(stats.colormap)
-            files.append(write_preview_sheet(ws, cfg, episode_id, frames, segs, lut, arrows))
+            files.append(write_preview_sheet(ws, cfg, episode_id, frames, kept, lut, arrows))
             if mp4:
+                segs = {c.name: read_segments(ws, episode_id, c.name) for c in cfg.cameras}
                 files.append(write_preview_mp4(ws, cfg, episode_id, segs, lut, arrows))
-        n = sum(len(s.value) for per in segs.values() for s in per)
         ws.write_manifest(STAGE, episode_id, key, files, {"episode": episode_id, "task": task, "frames": frames.num_rows,
                                                           "segments": n})
         return AnnotateResult(episode_id, "done", frames.num_rows, n)
@@ -198,7 +280,7 @@ def _fit(img: np.ndarray, height: int) -> np.ndarray:
 
 
 def write_preview_sheet(ws: Workspace, cfg: RigConfig, episode_id: str, frames: pa.Table,
-                        segs: dict[str, list[FrameSegments]], lut: np.ndarray, arrows: bool, height: int = 200) -> Path:
+                        segs: dict[str, Any], lut: np.ndarray, arrows: bool, height: int = 200) -> Path:
     """``previews/<episode>.png``: rows = moments; every annotated view and a zoom on its vectors, then both
     gels with their pooled fields."""
     n = frames.num_rows
@@ -225,7 +307,7 @@ def write_preview_sheet(ws: Workspace, cfg: RigConfig, episode_id: str, frames: 
     return path
 
 
-def write_preview_mp4(ws: Workspace, cfg: RigConfig, episode_id: str, segs: dict[str, list[FrameSegments]],
+def write_preview_mp4(ws: Workspace, cfg: RigConfig, episode_id: str, segs: dict[str, Any],
                       lut: np.ndarray, arrows: bool, height: int = 240) -> Path:
     """``previews/<episode>.mp4``: the annotated views side by side, H.264, at the dataset's fps."""
     import av
@@ -258,4 +340,4 @@ def write_preview_mp4(ws: Workspace, cfg: RigConfig, episode_id: str, segs: dict
     return path
 
 
-__all__ = ["annotate_job", "episode_segments", "geometry_for", "read_segments", "segments_table"]
+__all__ = ["annotate_job", "episode_segments", "geometry_for", "iter_segments", "read_segments", "segments_table"]

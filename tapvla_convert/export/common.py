@@ -99,18 +99,19 @@ def numeric_stats(cols: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray
 def encode_episode_images(ws: Workspace, episode_id: str, views: list[View], colormap: str, n: int,
                           writer_for: Callable[[View], VideoWriter]) -> dict[str, dict[str, np.ndarray]]:
     """Stream the episode's rendered images, frame by frame, into ``writer_for(view)``; return
-    each view's image stats (from LeRobot's sample of frames, the only images kept)."""
+    each view's image stats (from LeRobot's sample of frames, of which only histograms are kept:
+    memory stays flat in the episode's length)."""
     sample = set(fstats.sample_indices(n))
-    sampled: dict[str, list[np.ndarray]] = {v.key: [] for v in views}
+    sampled = {v.key: fstats.ImageStats() for v in views}
     k = -1
     for k, images in enumerate(episode_images(ws, episode_id, views, colormap)):
         for v in views:
             writer_for(v).write(images[v.key])
             if k in sample:
-                sampled[v.key].append(images[v.key])
+                sampled[v.key].add(images[v.key])
     if k + 1 != n:
         raise ExportError(f"episode {episode_id}: {k + 1} images for {n} frames; re-ingest it")
-    return {v.key: fstats.image_stats(sampled[v.key]) for v in views}
+    return {v.key: sampled[v.key].result() for v in views}
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,9 @@ def encode_episode(ws_root: Path, episode_id: str, views: list[View], colormap: 
     ws = Workspace.open(ws_root)
     n = ws.frames(episode_id, ["frame_index"]).num_rows
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    # Not its parents: a unit that outlived its export (the driver killed, its temporary dataset
+    # removed by the rerun) fails here instead of making that folder again.
+    folder.mkdir(exist_ok=True)
     writers: dict[str, VideoWriter] = {}
 
     def writer_for(view: View) -> VideoWriter:

@@ -21,7 +21,7 @@ from typing import Iterator
 
 import numpy as np
 
-from tapvla_convert.annotate import read_segments
+from tapvla_convert.annotate import iter_segments
 from tapvla_convert.annotate.drawing import FrameSegments, colormap_lut, draw_at_size
 from tapvla_convert.config import RigConfig
 from tapvla_convert.errors import ExportError
@@ -93,7 +93,8 @@ def episode_images(ws: Workspace, episode_id: str, views: list[View], colormap: 
     """Per frame, every view's output image (streamed: one frame of every source at a time)."""
     lut = colormap_lut(colormap)
     sources = {(v.kind, v.name) for v in views}
-    segs = {v.name: read_segments(ws, episode_id, v.name) for v in views if v.annotated}
+    # Segments streamed beside the images (both in frame order), a batch at a time.
+    seg_iters = {name: iter_segments(ws, episode_id, name) for name in sorted({v.name for v in views if v.annotated})}
     iters = {src: ws.iter_images(episode_id, src[0], src[1]) for src in sorted(sources)}
     while True:
         frame: dict[tuple[str, str], tuple[int, np.ndarray]] = {}
@@ -106,4 +107,12 @@ def episode_images(ws: Workspace, episode_id: str, views: list[View], colormap: 
         if len(indices) != 1:
             raise ExportError(f"episode {episode_id}: image tables are out of step at frames {sorted(indices)}; re-ingest it")
         (k,) = indices
-        yield {v.key: render(v, frame[(v.kind, v.name)][1], segs[v.name][k] if v.annotated else None, lut) for v in views}
+        segs = {}
+        for name, sit in seg_iters.items():
+            got = next(sit, None)
+            if got is None or got[0] != k:
+                raise ExportError(f"episode {episode_id}: the annotation of {name} has no segments for frame {k} "
+                                     f"(found {'none' if got is None else f'frame {got[0]}'}); run `tapvla annotate "
+                                     f"-w {ws.root} --force`")
+            segs[name] = got[1]
+        yield {v.key: render(v, frame[(v.kind, v.name)][1], segs[v.name] if v.annotated else None, lut) for v in views}

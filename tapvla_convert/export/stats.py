@@ -54,17 +54,41 @@ def _quantile_from_counts(counts: np.ndarray, q: float) -> float:
     return v_lo + (h - lo) * (v_hi - v_lo)
 
 
+class ImageStats:
+    """:func:`image_stats` of images given one at a time: only each channel's 256-value
+    histogram is kept, never the images (an episode's sample is n ** 0.75 frames: 680 full
+    images per view for a 10-minute episode at 10 fps)."""
+
+    def __init__(self) -> None:
+        self.counts: np.ndarray | None = None
+        self.images = 0
+
+    def add(self, image: np.ndarray) -> None:
+        small = downsample(image)
+        if self.counts is None:
+            self.counts = np.zeros((small.shape[-1], 256), dtype=np.int64)
+        for c in range(self.counts.shape[0]):
+            self.counts[c] += np.bincount(small[..., c].ravel(), minlength=256)
+        self.images += 1
+
+    def result(self) -> dict[str, np.ndarray]:
+        if self.counts is None:
+            raise ValueError("image stats of no image")
+        return _stats_from_counts(self.counts, self.images)
+
+
 def image_stats(images: list[np.ndarray]) -> dict[str, np.ndarray]:
     """Stats per channel of sampled HWC uint8 images, in [0, 1], shaped (C, 1, 1).
 
     Computed from each channel's 256-value histogram: the same numbers as numpy over the
     pixels (quantiles exact, linear), several times faster than sorting them."""
-    small = [downsample(i) for i in images]
-    channels = small[0].shape[-1]
-    counts = np.zeros((channels, 256), dtype=np.int64)
-    for img in small:
-        for c in range(channels):
-            counts[c] += np.bincount(img[..., c].ravel(), minlength=256)
+    acc = ImageStats()
+    for img in images:
+        acc.add(img)
+    return acc.result()
+
+
+def _stats_from_counts(counts: np.ndarray, images: int) -> dict[str, np.ndarray]:
     values = np.arange(256, dtype=np.float64)
     n = counts.sum(axis=1).astype(np.float64)
     mean = (counts * values).sum(axis=1) / n
@@ -75,7 +99,7 @@ def image_stats(images: list[np.ndarray]) -> dict[str, np.ndarray]:
     for key, q in QUANTILES.items():
         out[key] = np.array([_quantile_from_counts(c, q) for c in counts])
     out = {k: (v / 255.0).reshape(-1, 1, 1) for k, v in out.items()}
-    out["count"] = np.array([len(images)])
+    out["count"] = np.array([images])
     return out
 
 

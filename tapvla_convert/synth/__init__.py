@@ -126,12 +126,19 @@ def episode_plan(tasks: Sequence[str], variants: Sequence[str] | None, episodes:
 def synthesize(out: Path, *, rig_path: Path | None = None, tasks: Sequence[str] = tuple(TASKS),
                variants: Sequence[str] | None = None, episodes: int = 1, fmt: str = "mcap", seed: int = 0,
                time_scale: float = 1.0, franka_state: bool = False, camera_info: dict[str, Path] | None = None,
-               snapshot: bool = False, progress: Callable[[RecordingSummary], None] | None = None) -> list[RecordingSummary]:
+               snapshot: bool = False, progress: Callable[[RecordingSummary], None] | None = None,
+               rounds: int = 1) -> list[RecordingSummary]:
     """Record ``episodes`` demonstrations into ``out`` (a folder, or one file for a single episode).
 
     Episode ``i`` uses seed ``seed + i``; file names are ``<task>_<variant>_<i:03d>.<ext>`` so
     the example config's file-name pattern finds the task. A folder also gets a copy of the
     rig config as ``rig.yaml``.
+
+    ``rounds`` > 1 makes each recording one long episode: the demonstration done ``rounds``
+    times in a row, the arm going home between rounds while the scene is reset (a round is
+    about ``12.6 * time_scale`` s: 47 rounds of medicine at seed 0 are 601.6 s, 6,013 frames
+    at 10 fps). Long episodes are made this way, not by a larger ``time_scale``: stretched 50
+    times, a 2 s transport would take 100 s.
     """
     if fmt not in FORMATS:
         raise ConfigError(f"unknown recording format {fmt!r}; use {' or '.join(FORMATS)}")
@@ -139,6 +146,8 @@ def synthesize(out: Path, *, rig_path: Path | None = None, tasks: Sequence[str] 
         raise ConfigError("--episodes must be at least 1")
     if not 0.1 <= time_scale <= 10.0:
         raise ConfigError(f"--time-scale must be between 0.1 and 10, got {time_scale}")
+    if rounds < 1:
+        raise ConfigError(f"--rounds must be at least 1, got {rounds}")
     rig_path = Path(rig_path) if rig_path else default_rig_path()
     cfg = load_rig(rig_path)
     rig = prepare_rig(cfg, camera_info, franka_state)
@@ -158,7 +167,8 @@ def synthesize(out: Path, *, rig_path: Path | None = None, tasks: Sequence[str] 
             _copy_config(rig_path, out / "rig.yaml")
     summaries = []
     for i, ((task, variant), target) in enumerate(zip(plan, targets)):
-        summary = rig.recorder.record(target, fmt, task, variant, seed + i, time_scale, snapshot=snapshot)
+        summary = rig.recorder.record(target, fmt, task, variant, seed + i, time_scale, snapshot=snapshot,
+                                       rounds=rounds)
         summaries.append(summary)
         if progress:
             progress(summary)

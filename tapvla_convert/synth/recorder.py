@@ -4,6 +4,13 @@ Every stream has its own rate, start delay, stamp jitter and transport latency (
 time lags the header stamp); messages of all streams are merged by log time, as
 ``ros2 bag record`` / ``rosbag record`` receive them. Images are rendered lazily,
 stream by stream, so memory stays flat whatever the recording's length.
+
+A long episode is ``rounds`` demonstrations of one plan back to back (the arm goes home
+between them and the scene is reset; see ``Scenario``). Every stream's stamps, the robot's
+state and the ground truth are those of the whole recording, but each image is rendered
+once, in the first round, and sent again at the same place of every later round (each round
+is a whole number of every stream's period); so a later round's image shows the state at
+the first round's stamp, which differs from its own by the stamp jitter (a few ms).
 """
 
 from __future__ import annotations
@@ -116,13 +123,14 @@ class Recorder:
         self.camera_frame_ids = camera_frame_ids
 
     def record(self, out: Path, fmt: str, task: str, variant: str, seed: int, time_scale: float = 1.0,
-               jpeg_quality: int = 90, snapshot: bool = False) -> RecordingSummary:
-        """Plan, render and write one recording at ``out`` (and its ground truth beside it)."""
-        plan = plan_episode(self.rig, task, variant, seed, time_scale)
-        scen = Scenario(self.rig, plan)
+               jpeg_quality: int = 90, snapshot: bool = False, rounds: int = 1) -> RecordingSummary:
+        """Plan, render and write one recording at ``out`` (and its ground truth beside it);
+        ``rounds`` > 1: that many rounds of the demonstration in one recording (a long episode)."""
+        plan = plan_episode(self.rig, task, variant, seed, time_scale, return_home=rounds > 1)
+        scen = Scenario(self.rig, plan, rounds)
         rng = np.random.default_rng([seed, 7])
         t0_ns = EPOCH_NS + seed * 3_600_000_000_000
-        duration = plan.duration_s
+        duration = scen.duration_s
         msgs = Messages(fmt)  # type: ignore[arg-type]
         truth: dict[str, np.ndarray] = {}
         streams: list[Iterator[tuple[int, int, str, str, object]]] = []
@@ -209,7 +217,10 @@ class Recorder:
         truth["gripper/width"] = width
         truth["command/log_ns"] = c_logs
         truth["command/value"] = cmd
-        truth["command/change_ns"] = t0_ns + np.round(np.array([scen.t_close, scen.t_open]) * 1e9).astype(np.int64)
+        changes = np.array([scen.t_close, scen.t_open])
+        if scen.rounds > 1:
+            changes = (changes[None, :] + scen.round_s * np.arange(scen.rounds)[:, None]).ravel()
+        truth["command/change_ns"] = t0_ns + np.round(changes * 1e9).astype(np.int64)
         events: list[tuple[int, str, str, object]] = []
         for i in range(tw.size):
             half = width[i] / 2.0
@@ -251,20 +262,30 @@ class Recorder:
         half = {n: (s.plane.size_m[0] / 2.0, s.plane.size_m[1] / 2.0) for n, s in self.rig.sensors.items()}
         gain, tint = scen.plan.light_gain, scen.plan.light_tint
         snap_i = self._snapshot_index(t)
+        per_round = _frames_per_round(scen, cam.timing)
+        first_round: dict[int, object] = {}  # a repeated recording's images (JPEG bytes or RGB) by place in the round
         for i in range(t.size):
-            links = {name: state[name][i] for name in ARM_LINKS}
-            sensors = {n: state[f"sensor:{n}"][i] for n in self.rig.sensors}
-            meshes = scen.meshes(state["object"][i], links, sensors, half)
-            rgb = renderer.render(T_cam[i], meshes, gain, tint)
-            if i == snap_i:
-                self._snap[cam.name] = _draw_grid(rgb, [truth[f"{key}/grid_px/{s}"][i] for s in self.rig.sensors])
             stamp = int(stamps[i])
+            image = first_round.get(i % per_round) if per_round else None
+            if image is None:
+                links = {name: state[name][i] for name in ARM_LINKS}
+                sensors = {n: state[f"sensor:{n}"][i] for n in self.rig.sensors}
+                meshes = scen.meshes(state["object"][i], links, sensors, half)
+                rgb = renderer.render(T_cam[i], meshes, gain, tint)
+                if i == snap_i:
+                    self._snap[cam.name] = _draw_grid(rgb, [truth[f"{key}/grid_px/{s}"][i] for s in self.rig.sensors])
+                if cam.compressed:
+                    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+                    image = buf.tobytes()
+                else:
+                    image = rgb
+                if per_round:
+                    first_round[i] = image
             if cam.compressed:
-                ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-                msg = msgs.compressed_image(stamp, cam.frame_id, buf.tobytes(), "jpeg")
+                msg = msgs.compressed_image(stamp, cam.frame_id, image, "jpeg")  # type: ignore[arg-type]
                 yield int(logs[i]), cam.topic, "sensor_msgs/msg/CompressedImage", msg
             else:
-                yield int(logs[i]), cam.topic, "sensor_msgs/msg/Image", msgs.image(stamp, cam.frame_id, rgb, "rgb8")
+                yield int(logs[i]), cam.topic, "sensor_msgs/msg/Image", msgs.image(stamp, cam.frame_id, image, "rgb8")  # type: ignore[arg-type]
             info = msgs.camera_info(stamp, cam.frame_id, model.width, model.height, K, model.D, model.model)
             yield int(logs[i]) + 1, cam.info_topic, "sensor_msgs/msg/CameraInfo", info
 
@@ -290,9 +311,15 @@ class Recorder:
         appearance = GelAppearance.varied(app_rng)
         noise_rng = np.random.default_rng([seed, 13, list(self.rig.sensors).index(tac.name)])
         snap_i = self._snapshot_index(t)
+        per_round = _frames_per_round(scen, tac.timing)
+        first_round: dict[int, np.ndarray] = {}
         for i, frame in enumerate(loads):
-            disp = (lambda uv, f=frame: displacement_px(f, plane, uv)) if frame else None
-            bgr = render_gel(appearance, plane.width_px, plane.height_px, disp, noise_rng)
+            bgr = first_round.get(i % per_round) if per_round else None
+            if bgr is None:
+                disp = (lambda uv, f=frame: displacement_px(f, plane, uv)) if frame else None
+                bgr = render_gel(appearance, plane.width_px, plane.height_px, disp, noise_rng)
+                if per_round:
+                    first_round[i] = bgr
             if i == snap_i:
                 self._snap[f"tactile:{tac.name}"] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
             yield int(logs[i]), tac.topic, "sensor_msgs/msg/Image", msgs.image(int(stamps[i]), tac.frame_id, bgr, "bgr8")
@@ -303,12 +330,13 @@ class Recorder:
         return int(np.argmin(np.abs(t - self._snap_t)))
 
     def _meta(self, plan: Plan, scen: Scenario, t0_ns: int) -> dict[str, object]:
-        return {
+        rounds = {"rounds": scen.rounds, "round_s": scen.round_s} if scen.rounds > 1 else {}
+        return {**rounds,
             "task": plan.task,
             "variant": plan.variant,
             "seed": plan.seed,
             "t0_ns": t0_ns,
-            "duration_s": plan.duration_s,
+            "duration_s": scen.duration_s,
             "phase_start_s": plan.phase_start_s,
             "object": {"name": plan.obj.name, "mass_kg": plan.obj.mass_kg, "com_m": list(plan.obj.com_m),
                        "grip_width_m": plan.obj.grip_width_m},
@@ -322,6 +350,18 @@ class Recorder:
             "generator": f"tapvla-convert {__version__}",
             "format_note": json.dumps({"stamps": "int64 ns", "pixels": "centres at integers"}),
         }
+
+
+def _frames_per_round(scen: Scenario, spec: StreamSpec) -> int:
+    """A repeated recording's messages of a stream per round (0: one round, render every image).
+    A stream's ``i``-th message has the nominal stamp ``start + i * period`` (its start delay
+    exceeds the jitter), so message ``i`` sits where message ``i % per_round`` does in the first round."""
+    if scen.rounds == 1:
+        return 0
+    per_round = scen.round_s * spec.rate_hz
+    if abs(per_round - round(per_round)) > 1e-6 or spec.start_s <= 0.3 / spec.rate_hz:
+        raise ValueError(f"a round of {scen.round_s} s is not a whole number of a {spec.rate_hz} Hz stream's periods")
+    return int(round(per_round))
 
 
 GRID_COLOURS = ((40, 255, 40), (255, 40, 255), (40, 200, 255), (255, 200, 40))

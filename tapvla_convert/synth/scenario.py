@@ -49,6 +49,12 @@ TASKS: dict[str, tuple[str, ...]] = {
 PHASES = ("idle", "approach", "descend", "close", "settle", "lift", "transport", "lower", "open", "retreat", "rest")
 _NOMINAL_S = (0.4, 1.8, 1.0, 0.6, 0.5, 1.2, 2.0, 1.4, 0.5, 1.0, 0.3)
 
+#: A repeated recording (rounds > 1): after each round the arm goes home in this long (times the
+#: time scale), and the round is padded to a whole number of grains so that every stream's
+#: nominal period (100, 30, 25, 15 and 10 Hz) divides it.
+RETURN_S = 1.8
+ROUND_GRAIN_S = 0.2
+
 ORANGE = (235, 120, 30)
 BLUE = (40, 90, 210)
 
@@ -138,8 +144,15 @@ def _task_object(task: str, variant: str) -> TaskObject:
     raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
 
 
-def plan_episode(rig: RigGeometry, task: str, variant: str, seed: int, time_scale: float = 1.0) -> Plan:
-    """Sample one demonstration of ``task`` / ``variant`` from ``seed``."""
+def plan_episode(rig: RigGeometry, task: str, variant: str, seed: int, time_scale: float = 1.0,
+                 return_home: bool = False) -> Plan:
+    """Sample one demonstration of ``task`` / ``variant`` from ``seed``.
+
+    ``return_home``: the plan of one round of a repeated recording: after the rest the arm goes
+    back to its home pose (phase ``return``), so that the next round starts where this one ends;
+    the plan's end is padded to a whole number of ``ROUND_GRAIN_S``. It draws nothing more from
+    the generator: the demonstration itself is the same as without it.
+    """
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
     if variant not in TASKS[task]:
@@ -218,6 +231,12 @@ def plan_episode(rig: RigGeometry, task: str, variant: str, seed: int, time_scal
             knots_q.append(q)
     knots_t.append(phase_start["end"])
     knots_q.append(q)
+    if return_home:
+        phase_start["return"] = phase_start["end"]
+        home_at = phase_start["end"] + RETURN_S * time_scale
+        phase_start["end"] = float(np.ceil(home_at / ROUND_GRAIN_S - 1e-9) * ROUND_GRAIN_S)
+        knots_t += [home_at, phase_start["end"]]
+        knots_q += [HOME_Q, HOME_Q]
 
     sensors = list(rig.sensors)
     patch = {s: (float(rng.uniform(-0.002, 0.002)), float(rng.uniform(-0.0015, 0.0015))) for s in sensors}
@@ -235,11 +254,20 @@ def plan_episode(rig: RigGeometry, task: str, variant: str, seed: int, time_scal
 
 
 class Scenario:
-    """Continuous-time model of one planned demonstration."""
+    """Continuous-time model of one planned demonstration, or of ``rounds`` of it back to back.
 
-    def __init__(self, rig: RigGeometry, plan: Plan) -> None:
+    With ``rounds`` > 1 (a long episode: the same task done again and again, the plan made with
+    ``return_home``), every function of time takes the time within its round: the arm, gripper
+    and loads repeat, and the object is back at its start when a round begins (the scene reset
+    while the arm went home). Phase times (``t_close``, ``plan.phase_start_s``, ...) are those
+    of a round.
+    """
+
+    def __init__(self, rig: RigGeometry, plan: Plan, rounds: int = 1) -> None:
         self.rig = rig
         self.plan = plan
+        self.rounds = rounds
+        self.round_s = plan.duration_s
         p = plan.phase_start_s
         self.t_close = p["close"]
         self.t_open = p["open"]
@@ -247,6 +275,19 @@ class Scenario:
         self.t_contact = self.t_close + (OPEN_WIDTH - grip) / GRIPPER_SPEED
         self.t_release = self.t_open  # the gel leaves the object as soon as the fingers open
         self._T_tcp_obj = self._grasp_offset()
+
+    @property
+    def duration_s(self) -> float:
+        """The whole recording: every round."""
+        return self.plan.duration_s * self.rounds if self.rounds > 1 else self.plan.duration_s
+
+    def local_time(self, t: np.ndarray) -> np.ndarray:
+        """Time within its round, in (0, round_s] after the first (idempotent: a round's end stays its end)."""
+        t = np.asarray(t, dtype=np.float64)
+        if self.rounds == 1:
+            return t
+        k = np.clip(np.ceil(t / self.round_s) - 1.0, 0.0, self.rounds - 1.0)
+        return t - k * self.round_s
 
     def snapshot_time(self) -> float:
         """A telling moment: carrying the object, or pressing it home for the insertion tasks."""
@@ -258,7 +299,7 @@ class Scenario:
     # --- robot ---------------------------------------------------------------------------------
     def joint_positions(self, t: np.ndarray) -> np.ndarray:
         """Arm joint positions ``(N, 7)``: min-jerk between knots plus a gentle hand tremor in free motion."""
-        t = np.asarray(t, dtype=np.float64)
+        t = self.local_time(t)
         kt, kq = self.plan.knots_t, self.plan.knots_q
         idx = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, len(kt) - 2)
         span = np.maximum(kt[idx + 1] - kt[idx], 1e-9)
@@ -276,12 +317,12 @@ class Scenario:
 
     def gripper_command(self, t: np.ndarray) -> np.ndarray:
         """Teleop gripper command: 1 = close, 0 = open."""
-        t = np.asarray(t, dtype=np.float64)
+        t = self.local_time(t)
         return ((t >= self.t_close) & (t < self.t_open)).astype(np.float64)
 
     def gripper_width(self, t: np.ndarray) -> np.ndarray:
         """Distance between the gel surfaces: closes onto the object (minus the squeeze), opens back."""
-        t = np.asarray(t, dtype=np.float64)
+        t = self.local_time(t)
         grip = self.plan.obj.grip_width_m
         held = grip - 2.0 * 0.0008 * self._squeeze_level(t)
         closing = np.maximum(OPEN_WIDTH - GRIPPER_SPEED * (t - self.t_close), held)
@@ -300,7 +341,7 @@ class Scenario:
 
     def object_poses(self, t: np.ndarray, T_world_tcp: np.ndarray) -> np.ndarray:
         """World pose ``(N, 4, 4)`` of the object: on the table, riding with the TCP, then where it was released."""
-        t = np.asarray(t, dtype=np.float64)
+        t = self.local_time(t)
         out = np.broadcast_to(self.plan.T_world_obj0, (t.size, 4, 4)).copy()
         held = (t >= self.t_contact) & (t < self.t_release)
         out[held] = T_world_tcp[held] @ self._T_tcp_obj
@@ -314,7 +355,7 @@ class Scenario:
     # --- loads ---------------------------------------------------------------------------------
     def external_force(self, t: np.ndarray) -> np.ndarray:
         """Force ``(N, 3)`` (world) on the object from everything but the fingers: weight while carried, insertion contact."""
-        t = np.asarray(t, dtype=np.float64)
+        t = self.local_time(t)
         p = self.plan.phase_start_s
         held = (t >= self.t_contact) & (t < self.t_release)
         carried = _smoothstep((t - p["lift"]) / 0.3)
@@ -351,7 +392,7 @@ class Scenario:
     def loads(self, t: np.ndarray, T_world_sensor: dict[str, np.ndarray], T_world_tcp: np.ndarray,
               T_world_obj: np.ndarray) -> dict[str, list[tuple[ContactLoad, ...]]]:
         """Per sensor and time, the contact loads on its gel (empty when not touching)."""
-        t = np.asarray(t, dtype=np.float64)
+        t = self.local_time(t)
         force = self.external_force(t)
         torque = self.gravity_torque(t, T_world_obj, T_world_tcp)
         squeeze = self._squeeze_level(t)
