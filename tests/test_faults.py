@@ -615,3 +615,27 @@ def test_a_ray_node_lost_mid_run_loses_nothing(ray_cluster: Any, stats_workspace
         cluster.shutdown()
     assert _tree(ws) == _tree(ref)
     assert not _temporaries(ws)
+
+
+def test_workers_that_die_before_any_unit_fail_the_run_at_once() -> None:
+    """A worker that cannot even start (here its set-up fails: a thread budget the libraries refuse)
+    would kill every new pool too: the run fails at once, saying so, instead of rebuilding forever."""
+    import re
+    import threading
+
+    bad = LocalExecutor(2, threads="not a number")  # type: ignore[arg-type]
+    got: list[BaseException | None] = []
+
+    def run() -> None:
+        try:
+            list(run_units(os.getpid, [(), ()], bad))
+            got.append(None)
+        except BaseException as exc:  # noqa: BLE001 - what the executor raised is the result
+            got.append(exc)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(hang_s(60))
+    assert not thread.is_alive(), "the executor kept rebuilding pools whose workers die at once"
+    assert isinstance(got[0], WorkerLostError), got
+    assert re.match(r"the worker processes died before running any unit \(pid \d+ ", str(got[0])), str(got[0])
