@@ -21,6 +21,32 @@ import subprocess
 from pathlib import Path
 
 STAMP_NAME = "tapvla-env.stamp"
+
+# The start of a script run in a LeRobot environment (``python SCRIPT DATASET OUT``): it loads the
+# dataset with the real LeRobotDataset and dumps every row's values (``rows``) and every decoded
+# frame of every video key (``OUT.<j>.npy``, memory-mapped); the conformance tests append what they
+# check besides and write ``OUT.json``.
+DUMP_FRAMES = r"""
+import json, sys, numpy as np
+from numpy.lib.format import open_memmap
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+root, out = sys.argv[1], sys.argv[2]
+ds = LeRobotDataset("local/tapvla", root=root, video_backend="pyav")
+rows, frames = [], {}  # frames: every decoded frame of every video key, uint8 RGB, in dataset order (a .npy per key)
+for i in range(len(ds)):
+    x = ds[i]
+    rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "index": int(x["index"]),
+                 "task_index": int(x["task_index"]), "t": float(x["timestamp"]), "task": x["task"],
+                 "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
+    for j, k in enumerate(ds.meta.video_keys):
+        img = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+        if k not in frames:
+            frames[k] = open_memmap(f"{out}.{j}.npy", mode="w+", dtype=np.uint8, shape=(len(ds), *img.shape))
+        frames[k][i] = img
+for m in frames.values():
+    m.flush()
+fps = ds.fps
+"""
 _ENV_DIR = re.compile(r"^lerobot-(\d+(?:\.\d+)*)$")
 
 

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from conftest import decoded_image_errors, fail_at_episode, workspace_rows  # noqa: E402
-from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
+from lerobot_env import DUMP_FRAMES, lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.annotate import read_segments  # noqa: E402
 from tapvla_convert.cli import main  # noqa: E402
@@ -201,26 +201,7 @@ def test_vision_frames_carry_no_annotation_and_tap_frames_do(datasets: dict[str,
 
 # --------------------------------------------------------------------------- the real LeRobot
 
-_LOAD = r"""
-import json, sys, numpy as np
-from numpy.lib.format import open_memmap
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
-root, out = sys.argv[1], sys.argv[2]
-ds = LeRobotDataset("local/tapvla", root=root, video_backend="pyav")
-rows = []
-frames = {}  # every decoded frame of every video key, uint8 RGB, in dataset order: one .npy file per key
-for i in range(len(ds)):
-    x = ds[i]
-    rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "t": float(x["timestamp"]),
-                 "task": x["task"], "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
-    for j, k in enumerate(ds.meta.video_keys):
-        img = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
-        if k not in frames:
-            frames[k] = open_memmap(f"{out}.{j}.npy", mode="w+", dtype=np.uint8, shape=(len(ds), *img.shape))
-        frames[k][i] = img
-for m in frames.values():
-    m.flush()
-fps = ds.fps
+_LOAD = DUMP_FRAMES + r"""
 chunk = LeRobotDataset("local/tapvla", root=root, video_backend="pyav",
                        delta_timestamps={"action": [j / fps for j in range(10)]})
 c = chunk[0]

@@ -20,7 +20,7 @@ from click.testing import CliRunner
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from conftest import decoded_image_errors, fail_at_episode, workspace_rows  # noqa: E402
-from lerobot_env import lerobot_env_vars, lerobot_python  # noqa: E402
+from lerobot_env import DUMP_FRAMES, lerobot_env_vars, lerobot_python  # noqa: E402
 
 from tapvla_convert.cli import main  # noqa: E402
 from tapvla_convert.errors import ExportError  # noqa: E402
@@ -231,28 +231,9 @@ def test_the_validator_names_v21_faults(small: Path, tmp_path: Path, fault: str)
 
 # --------------------------------------------------------------------------- the real LeRobot 0.3.3
 
-_LOAD = r"""
-import json, sys, numpy as np
-from numpy.lib.format import open_memmap
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
-root, out = sys.argv[1], sys.argv[2]
-ds = LeRobotDataset("local/x", root=root, video_backend="pyav")
-rows, frames = [], {}  # frames: every decoded frame of every video key, uint8 RGB, in dataset order (a .npy per key)
-for i in range(len(ds)):
-    x = ds[i]
-    rows.append({"episode": int(x["episode_index"]), "frame": int(x["frame_index"]), "index": int(x["index"]),
-                 "task_index": int(x["task_index"]), "t": float(x["timestamp"]), "task": x["task"],
-                 "state": x["observation.state"].tolist(), "action": x["action"].tolist()})
-    for j, k in enumerate(ds.meta.video_keys):
-        img = (x[k].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
-        if k not in frames:
-            frames[k] = open_memmap(f"{out}.{j}.npy", mode="w+", dtype=np.uint8, shape=(len(ds), *img.shape))
-        frames[k][i] = img
-for m in frames.values():
-    m.flush()
-fps = ds.fps
+_LOAD = DUMP_FRAMES + r"""
 # An action chunk of 10 as openpi's pi0.5 training asks: delta_timestamps = {"action": [k / fps for k in range(10)]}.
-chunked = LeRobotDataset("local/x", root=root, video_backend="pyav",
+chunked = LeRobotDataset("local/tapvla", root=root, video_backend="pyav",
                          delta_timestamps={"action": [k / fps for k in range(10)]})
 last0 = int(ds.meta.episodes[0]["length"]) - 1
 chunks = {str(i): {"action": chunked[i]["action"].tolist(), "pad": chunked[i]["action_is_pad"].tolist()}

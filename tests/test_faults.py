@@ -35,7 +35,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from coded import coded_rendering  # noqa: E402
-from conftest import hang_s  # noqa: E402
+from conftest import differing, hang_s, tree_bytes  # noqa: E402
 
 from tapvla_convert.annotate import annotate_job  # noqa: E402
 from tapvla_convert.errors import WorkerLostError  # noqa: E402
@@ -53,10 +53,6 @@ PAIRS = {("ingest", "pool"): 0.2, ("ingest", "ray"): 0.15, ("annotate", "pool"):
 
 def _cli(*args: object) -> list[str]:
     return [sys.executable, "-m", "tapvla_convert.cli", *map(str, args)]
-
-
-def _tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file() and p.name != ".lock"}
 
 
 def _temporaries(*folders: Path) -> list[str]:
@@ -221,7 +217,7 @@ def _reference(case: Case, tmp: Path) -> tuple[dict[str, bytes], float]:
     t = time.monotonic()
     res = subprocess.run(cmd, capture_output=True, text=True, env=_ENV)
     assert res.returncode == 0, res.stderr[-3000:]
-    return _tree(root), time.monotonic() - t
+    return tree_bytes(root), time.monotonic() - t
 
 
 @pytest.mark.slow
@@ -258,8 +254,8 @@ def test_a_worker_killed_mid_unit_loses_nothing(ray_cluster: Any, recordings: li
             elif trial.killed is not None and executor == "pool":
                 assert any(ln.startswith(("recording ", "episode ")) and f"pid {trial.killed} was killed by SIGKILL" in ln
                            for ln in said), trial.stderr[-3000:]
-            got = _tree(root)
-            differ = sorted(p for p in reference.keys() | got.keys() if reference.get(p) != got.get(p))
+            got = tree_bytes(root)
+            differ = differing(reference, got)
             assert not differ, f"{stage}/{executor} trial {k} (killed pid {trial.killed} at {trial.at_s}): differ {differ[:5]}"
             assert not _temporaries(folder, stats_workspace, annotated_workspace), _temporaries(folder)
             trials.append(trial)
@@ -314,7 +310,7 @@ def test_a_killed_driver_takes_its_pool_workers_along(stats_workspace: Path, tmp
             os.killpg(proc.pid, signal.SIGKILL)
     assert len(Workspace.open(ws).manifests("annotate")) < 4  # killed mid-run
     _run_ok(_cli("annotate", "-w", ws))
-    assert _tree(ws) == _tree(ref)
+    assert tree_bytes(ws) == tree_bytes(ref)
     assert not _temporaries(ws)
 
 
@@ -340,12 +336,12 @@ def test_ray_tasks_of_a_killed_driver_commit_nothing_into_the_rerun(ray_cluster:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     _run_ok(cmd)
-    assert _tree(ws) == _tree(ref)
+    assert tree_bytes(ws) == tree_bytes(ref)
     deadline = time.monotonic() + hang_s(60)
     while busy_workers("ray", 0):
         assert time.monotonic() < deadline, "Ray tasks of the killed driver were never reaped"
         time.sleep(0.05)
-    assert _tree(ws) == _tree(ref)
+    assert tree_bytes(ws) == tree_bytes(ref)
     assert not _temporaries(ws)
 
 
@@ -375,16 +371,16 @@ def test_a_unit_whose_run_was_taken_over_commits_nothing_more(pipeline_workspace
 
     monkeypatch.setattr(ParquetSink, "__init__", take_over_after_the_first)
     monkeypatch.setattr("tapvla_convert.run.limit_threads", lambda threads: None)  # keep this process's thread budget
-    before = set(_tree(ws))
+    before = set(tree_bytes(ws))
     result = tapvla_unit(annotate_job, job, 1, (lease,))
     assert result.status == "failed" and "no longer holds" in result.error and str(ws) in result.error
-    new = set(_tree(ws)) - before
+    new = set(tree_bytes(ws)) - before
     assert new == {str(opened[0].relative_to(ws))}, new  # the first file, complete; nothing after it
     assert workspace.read_manifest("annotate", episode) is None
     assert not _temporaries(ws)
     with pytest.raises(LeaseLost, match="no longer holds"):
         tapvla_unit(annotate_job, (ws, workspace.episodes()[1], False, True, False, False), 1, (lease,))
-    assert set(_tree(ws)) - before == new
+    assert set(tree_bytes(ws)) - before == new
 
 
 def test_a_lease_holds_only_while_its_token_is_in_the_lock(tmp_path: Path) -> None:
@@ -495,7 +491,7 @@ def test_a_recording_whose_recorder_is_still_running_is_read_so_far_then_anew(sm
     assert m["warnings"] == [] and sum(e["frames"] for e in m["episodes"]) > partial
     fresh = tmp_path / "fresh"
     assert _ingest(live, "-c", default_rig_path(), "-w", fresh).exit_code == 0
-    assert _tree(ws / "episodes") == _tree(fresh / "episodes")
+    assert tree_bytes(ws / "episodes") == tree_bytes(fresh / "episodes")
 
 
 def test_an_old_damaged_recording_gets_no_still_recording_hint(small_recordings: dict[str, Path], tmp_path: Path) -> None:
@@ -613,7 +609,7 @@ def test_a_ray_node_lost_mid_run_loses_nothing(ray_cluster: Any, stats_workspace
         assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
     finally:
         cluster.shutdown()
-    assert _tree(ws) == _tree(ref)
+    assert tree_bytes(ws) == tree_bytes(ref)
     assert not _temporaries(ws)
 
 
