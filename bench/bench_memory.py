@@ -167,7 +167,15 @@ def main() -> int:
     ap.add_argument("--lengths", type=float, nargs="+", default=[38.0, 150.0, 300.0, 600.0],
                     help="episode lengths in seconds (each made of whole rounds of about 12.8 s)")
     ap.add_argument("--data", type=Path, help="keep (and reuse) the recordings here")
+    ap.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES),
+                    help="the stages to run and measure, in pipeline order (each needs the ones before it: "
+                         "'ingest' alone, or 'ingest stats annotate', ...)")
     args = ap.parse_args()
+    stages = [s for s in STAGES if s in args.stages]
+    need = {"stats": "ingest", "annotate": "stats", "export-v3": "annotate", "export-v2.1": "annotate"}
+    missing = sorted({need[s] for s in stages if s in need and need[s] not in stages})
+    if missing:
+        ap.error(f"--stages needs {', '.join(missing)} too (each stage reads what the one before it wrote)")
     rig = ROOT / "examples" / "paper_rig.yaml"
     round_s = float(_python(_ROUND_S))
     data = args.data or Path(tempfile.mkdtemp(prefix="bench_memory_rec_"))
@@ -189,7 +197,7 @@ def main() -> int:
                 ws, out = tmp / "ws", tmp / "out"
                 out.mkdir()
                 res = {}
-                for stage in STAGES:
+                for stage in stages:
                     res[stage] = run_stage(stage_args(stage, rec, rig, ws, out, 1), tmp)
                     print(f"  {stage:12s} {res[stage]['peak_mb']:7.0f} MB peak {res[stage]['level_mb']:7.0f} MB level "
                           f"{res[stage]['seconds']:7.1f} s", flush=True)
@@ -208,27 +216,27 @@ def main() -> int:
     base = rows[0][2]
     over = False
     print(f"\npeak RSS per stage process (MB; x = ratio to the {rows[0][0]:.0f} s episode; goal: flat, under {LIMIT_MB:.0f} MB)")
-    print("| length s | frames | " + " | ".join(STAGES) + " |")
-    print("|---|---|" + "---|" * len(STAGES))
+    print("| length s | frames | " + " | ".join(stages) + " |")
+    print("|---|---|" + "---|" * len(stages))
     for duration, frames, res in rows:
         cells = []
-        for s in STAGES:
+        for s in stages:
             mb = res[s]["peak_mb"]
             over |= mb >= LIMIT_MB
             cells.append(f"{mb:.0f} ({mb / base[s]['peak_mb']:.2f}x)")
         print(f"| {duration:.0f} | {frames} | " + " | ".join(cells) + " |")
     print(f"\nlevel: median RSS over each stage's second half (MB; x = ratio to the {rows[0][0]:.0f} s episode)")
-    print("| length s | frames | " + " | ".join(STAGES) + " |")
-    print("|---|---|" + "---|" * len(STAGES))
+    print("| length s | frames | " + " | ".join(stages) + " |")
+    print("|---|---|" + "---|" * len(stages))
     for duration, frames, res in rows:
         print(f"| {duration:.0f} | {frames} | " + " | ".join(
-            f"{res[s]['level_mb']:.0f} ({res[s]['level_mb'] / base[s]['level_mb']:.2f}x)" for s in STAGES) + " |")
+            f"{res[s]['level_mb']:.0f} ({res[s]['level_mb'] / base[s]['level_mb']:.2f}x)" for s in stages) + " |")
     print("\nwall time per stage (s; x = seconds per second of recording; information only)")
-    print("| length s | frames | " + " | ".join(STAGES) + " |")
-    print("|---|---|" + "---|" * len(STAGES))
+    print("| length s | frames | " + " | ".join(stages) + " |")
+    print("|---|---|" + "---|" * len(stages))
     for duration, frames, res in rows:
         print(f"| {duration:.0f} | {frames} | " + " | ".join(f"{res[s]['seconds']:.0f} ({res[s]['seconds'] / duration:.2f}x)"
-                                                       for s in STAGES) + " |")
+                                                       for s in stages) + " |")
     print(f"\nload average {os.getloadavg()[0]:.2f}; {'a peak is over 1 GiB' if over else 'every peak under 1 GiB'}")
     return 1 if over else 0
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -42,3 +44,40 @@ def test_float_rows_give_the_shapes_and_slices_a_list_of_values_would() -> None:
     with pytest.raises(ValueError):
         scalars.append(np.zeros(3))
     assert FloatRows().array().shape == (0,)
+
+
+def test_a_spilling_int_column_gives_back_every_value_and_leaves_no_file(tmp_path: Path) -> None:
+    values = [3 * i - 7 for i in range(13)] + [1_700_000_000_123_456_789]
+    col = Int64Column(tmp_path, block=4)
+    for v in values:
+        col.append(v)
+    assert col._a._spilled == 12, "the older values went to the file"  # three blocks of 4; 2 in memory
+    assert not list(tmp_path.iterdir()), "the column's file has no name"
+    assert len(col) == len(values) and col.array().tolist() == values and list(col) == values
+    for i in (0, 3, 4, 11, 12, 13, -1, -3, -14):
+        assert col[i] == values[i], i
+    for lo, hi in ((0, 14), (2, 9), (6, 8), (10, 14), (12, 13), (-3, 14), (5, 2), (0, 0)):
+        assert col.slice(lo, hi).tolist() == values[lo:hi], (lo, hi)
+    with pytest.raises(IndexError):
+        col[14]
+    col.append(2**64 - 1)  # out of int64 after a spill: the list keeps every value, the file is closed
+    assert list(col) == values + [2**64 - 1] and col[3] == values[3]
+    assert col._a._file is None
+
+
+def test_spilling_float_rows_equal_rows_held_in_memory(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    vecs = [rng.normal(size=3) for _ in range(10)]
+    held, spilled = FloatRows(), FloatRows(tmp_path, block=5)  # a block of 5 values: spills cut no row
+    single = FloatRows(tmp_path, block=2, typecode="f")
+    for v in vecs:
+        held.append(v)
+        spilled.append(v)
+        single.append(v.astype(np.float32))
+    assert spilled._a._spilled > 0 and single._a._spilled > 0
+    assert np.array_equal(spilled.array(), held.array())
+    for lo, hi in ((0, 10), (1, 4), (-2, 10), (3, 3), (8, 20)):
+        assert np.array_equal(spilled.rows(lo, hi), held.rows(lo, hi)), (lo, hi)
+    assert single.array().dtype == np.float32
+    assert np.array_equal(single.array(), np.asarray(vecs, dtype=np.float32))
+    assert not list(tmp_path.iterdir())

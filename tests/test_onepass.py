@@ -150,3 +150,37 @@ def test_a_rig_that_splits_by_a_marker_topic_is_not_guessed(clean: Path, tmp_pat
     cfg.write_text(yaml.safe_dump(data))
     r, _ = both_ways(clean, cfg, tmp_path)
     assert r.passes == 2
+
+
+def test_ingest_spills_its_per_message_columns_to_the_same_bytes(synth_recording: Any, tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first pass keeps a block of each stream's stamps, joint rows and pooled shear in memory and
+    the older ones in nameless files (util/columns.py): with blocks of 16 values the files are used for
+    every stream, and the workspace is the same bytes as with everything held in memory, either way."""
+    import tempfile
+
+    from tapvla_convert.util import columns
+
+    rec = synth_recording("medicine", "full").path
+    cfg_path = rig(tmp_path)
+    made = []
+    real = tempfile.TemporaryFile
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        made.append(kwargs.get("dir"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(columns.tempfile, "TemporaryFile", counted)
+    out = {}
+    for block in (16, 10**9):
+        monkeypatch.setattr(columns, "BLOCK", block)
+        made.clear()
+        r, out[block] = both_ways(rec, cfg_path, tmp_path / f"block-{block}", coded=False)
+        assert r.passes == 1
+        if block == 16:
+            # Two runs (one pass, two passes), each: the image streams' and joints' stamps and log times, the joints' rows, each gel's
+            # pooled shear and each image stream's picks; none of the gripper's (the guess reads them).
+            assert len(made) >= 2 * (2 * 6 + 1 + 2) and all(d is not None for d in made)
+        else:
+            assert not made
+    assert out[16] == out[10**9]

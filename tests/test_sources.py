@@ -34,6 +34,7 @@ from tapvla_convert.sources import (
     open_recording,
     stamp_of,
 )
+from tapvla_convert.sources.mcap_scan import Span, SpanTable
 from tapvla_convert.synth.messages import Messages
 from tapvla_convert.synth.writers import typestore_for
 from tapvla_convert.synth.writers import open_recording as write_recording
@@ -578,6 +579,21 @@ def test_mcap_layouts_and_log_time_order(tmp_path: Path, layout: dict) -> None:
         assert got == [(t, T0 + i * DT + (5 if t == "/js" else 6)) for i in range(20) for t in ("/js", "/f")]
         assert [x.msg.data for x in rec.messages(["/f"])] == [float(i) for i in range(20)]
         assert [s.stamp_ns for s in rec.stamps(["/js"])] == [T0 + i * DT for i in range(20)]
+
+
+def test_a_span_table_gives_back_its_spans_and_picks_those_that_may_hold_a_channel() -> None:
+    spans = [Span(100, 200, 50, 60, True, frozenset({1})), Span(8, 100, 10, 70, True, frozenset({1, 2})),
+             Span(200, 230, 50, 55, False, None), Span(230, 300, 5, 2**64 - 1, True, frozenset({3})),
+             Span(300, 400, 80, 90, True, frozenset({1}))]
+    table = SpanTable(spans)
+    assert len(table) == 5 and list(table) == spans and table[-1] == spans[-1] and table[1:3] == spans[1:3]
+    assert table[4].channels is table[0].channels  # one set object for spans with the same channels
+    # By (first log time, offset); a span whose channels are not known may hold anything.
+    assert table.may_hold({1}) == [1, 0, 2, 4]
+    assert table.may_hold({2}) == [1, 2]
+    assert table.may_hold({3}) == [3, 2]
+    assert table.may_hold({9}) == [2]
+    assert table.verified == bytearray(5)
 
 
 GRIP_MSG = "std_msgs/Header header\nfloat64 Width_MM\nuint8 OPEN=0\n"

@@ -7,7 +7,6 @@ they make the same bytes.
 
 from __future__ import annotations
 
-from array import array
 from pathlib import Path
 from typing import Callable
 
@@ -21,7 +20,7 @@ from tapvla_convert.util.image_size import encoded_size
 from tapvla_convert.sources.base import Message
 from tapvla_convert.sources.decode import MAX_IMAGE_PIXELS, compressed_bytes, compressed_format, decode_image
 from tapvla_convert.tactile import ShearEstimator
-from tapvla_convert.util.columns import Int64Column
+from tapvla_convert.util.columns import FloatRows, Int64Column
 from tapvla_convert.util.memory import release_freed_memory
 from tapvla_convert.workspace import ParquetSink
 
@@ -153,14 +152,15 @@ class ShearTrack:
     """
 
     def __init__(self, estimator: ShearEstimator, time_of: Callable[[int], int], grasped: Callable[[int], bool | None],
-                 invalid: Callable[[int], bool] | None = None) -> None:
+                 invalid: Callable[[int], bool] | None = None, spill: Path | None = None) -> None:
         self.est = estimator
         self.time_of, self.grasped, self.invalid = time_of, grasped, invalid
         self.next = 0
         self.pending: dict[int, tuple[np.ndarray, str]] = {}
-        # Per frame: the pooled field (float32, in one buffer: thousands of small arrays would
-        # fragment the heap of a long episode), the reset flag and the base frame's time.
-        self.pooled = array("f")
+        # Per frame: the pooled field (float32, in one column: thousands of small arrays would
+        # fragment the heap of a long episode; with ``spill``, its older rows wait on disk), the
+        # reset flag and the base frame's time.
+        self.pooled = FloatRows(spill, typecode="f")
         self.resets: list[bool] = []
         self.base_ts = Int64Column()
         #: The grasp state each computed frame was given: the single pass checks its guesses against them.
@@ -181,7 +181,7 @@ class ShearTrack:
                 self.est.reset()
             if self.invalid is not None and self.invalid(r):
                 # Silent sensor (silent_policy: invalid): no field, and the base stays as it was.
-                self.pooled.frombytes(np.zeros((self.est.rows, self.est.cols, 2), np.float32).tobytes())
+                self.pooled.append(np.zeros(self.est.rows * self.est.cols * 2, np.float32))
                 self.resets.append(False)
                 self.base_ts.append(self.base_ts[-1] if self.base_ts else self.time_of(0))
             else:
@@ -189,7 +189,7 @@ class ShearTrack:
                     step = self.est.step(self.time_of(r), img, grasped)
                 except ValueError as exc:
                     raise RecordingError(f"{where}: {exc}") from None
-                self.pooled.frombytes(np.ascontiguousarray(step.pooled, dtype=np.float32).tobytes())
+                self.pooled.append(np.asarray(step.pooled, dtype=np.float32).ravel())
                 self.resets.append(step.reset)
                 self.base_ts.append(step.base_t_ns)
             self.used.append(grasped)
@@ -201,6 +201,5 @@ class ShearTrack:
             raise RecordingError(f"{n - self.next} tactile frames got no image")
         times = np.array([self.time_of(r) for r in range(n)], dtype=np.int64)
         base = np.searchsorted(times, self.base_ts.slice(0, n)).tolist()
-        cells = self.est.rows * self.est.cols * 2
-        pooled = np.frombuffer(self.pooled, dtype=np.float32)[:n * cells].copy() if n else np.zeros(0, np.float32)
+        pooled = self.pooled.rows(0, n) if n else np.zeros(0, np.float32)
         return pooled.reshape(n, self.est.rows, self.est.cols, 2), self.resets[:n], base

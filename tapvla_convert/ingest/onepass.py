@@ -74,13 +74,14 @@ class OnePass:
     """The guessed single-episode plan of a recording and the files it writes while the first pass reads."""
 
     def __init__(self, cfg: RigConfig, streams: list[Stream], series: dict[str, Series], paths: dict[str, Path],
-                 recording: Path) -> None:
+                 recording: Path, spill: Path | None = None) -> None:
         self.cfg, self.series, self.recording = cfg, series, recording
         self.active = True
         self.names = [s.name for s in streams]
         self.first: dict[str, int] = {}
         self.t0: int | None = None
-        self.deciders = {s.name: _Decider(s) for s in streams if s.image}
+        self.deciders = {s.name: _Decider(s, taken_pos=Int64Column(spill), taken_stamp=Int64Column(spill))
+                         for s in streams if s.image}
         hold = max(4, cfg.fps)  # frames the episode may still lose at its end (the streams stop at different times)
         self.outs = {name: ImageOut(paths[name], None, hold) for name in self.deciders}
         self.sizes: dict[str, tuple[tuple[int, int], int]] = {}
@@ -89,7 +90,7 @@ class OnePass:
         self.grasp_src = cfg.gripper.grasp_stream
         self.guessed = bytearray()  # per frame: its guessed grasp state, 0 / 1, or _UNKNOWN
         self.final: np.ndarray | None = None  # the plan's grasp states, once made
-        self.tracks = {t.name: ShearTrack(ShearEstimator.from_config(t, cfg.gripper), self.time_of, self.grasped)
+        self.tracks = {t.name: ShearTrack(ShearEstimator.from_config(t, cfg.gripper), self.time_of, self.grasped, None, spill)
                        for t in cfg.tactile}
         self.spent = {"decode": 0.0, "flow": 0.0, "write": 0.0}
 

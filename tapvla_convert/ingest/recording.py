@@ -93,10 +93,13 @@ def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict
         check_topics(path, rec.topics(), cfg)
         metadata = rec.metadata()
         task = cfg.task.task_for(path, metadata)
-        series = {s.name: Series() for s in streams}
+        # The gripper's columns stay in memory: the single pass reads them back as it goes (the grasp
+        # guess). The others are read back once the plan is made: their older values wait on disk.
+        series = {s.name: Series() if s.name.startswith("gripper.") else Series.spilled(ws.root) for s in streams}
         one = None
         if single_pass and OnePass.eligible(cfg, streams):
-            one = OnePass(cfg, streams, series, {s.name: _image_path(ws, recording_id, s.name) for s in streams if s.image}, path)
+            one = OnePass(cfg, streams, series, {s.name: _image_path(ws, recording_id, s.name) for s in streams if s.image}, path,
+                          ws.root)
         try:
             intrinsics, markers = _first_pass(rec, cfg, streams, series, timings, one)
             plan = make_plan(cfg, streams, series, markers, path)
@@ -223,7 +226,7 @@ def _second_pass(rec: Recording, cfg: RigConfig, ws: Workspace, recording_id: st
         users[s.name] = table
     outs = {(s.name, j): ImageOut(_image_path(ws, eids[j], s.name), seg.size)
             for j, seg in enumerate(plan.segments) for s in image_streams}
-    tracks = {(t.name, j): _track(cfg, plan, t.name, j) for t in cfg.tactile for j in range(n_seg)}
+    tracks = {(t.name, j): _track(cfg, ws, plan, t.name, j) for t in cfg.tactile for j in range(n_seg)}
     by_topic: dict[str, list[Stream]] = defaultdict(list)
     for s in image_streams:
         by_topic[s.source.topic].append(s)
@@ -276,13 +279,13 @@ def _image_path(ws: Workspace, eid: str, stream: str) -> Path:
     return ws.episode_dir(eid) / ("cameras" if kind == "camera" else "tactile") / f"{safe_name(name)}.parquet"
 
 
-def _track(cfg: RigConfig, plan: Plan, name: str, j: int) -> ShearTrack:
+def _track(cfg: RigConfig, ws: Workspace, plan: Plan, name: str, j: int) -> ShearTrack:
     """The shear of gel ``name`` over episode ``j``, every grasp state known (the plan is made)."""
     seg = plan.segments[j]
     grasped = grasped_states(cfg, plan)[seg]
     silent = plan.invalid.get(name)
     return ShearTrack(ShearEstimator.from_config(cfg.tactile_sensor(name), cfg.gripper), lambda r: int(plan.grid[seg[r]]),
-                      lambda r: bool(grasped[r]), None if silent is None else (lambda r: bool(silent[seg[r]])))
+                      lambda r: bool(grasped[r]), None if silent is None else (lambda r: bool(silent[seg[r]])), ws.root)
 
 
 def _commit(cfg: RigConfig, ws: Workspace, plan: Plan, eids: list[str], task: str, image_stamps: dict[str, np.ndarray],

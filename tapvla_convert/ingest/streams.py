@@ -127,6 +127,11 @@ class Series:
     values: FloatRows = field(default_factory=FloatRows)
     logs: Int64Column = field(default_factory=Int64Column)
 
+    @classmethod
+    def spilled(cls, folder: Path) -> "Series":
+        """Columns that keep their older values in nameless files in ``folder`` (``util/columns.py``)."""
+        return cls(Int64Column(folder), FloatRows(folder), Int64Column(folder))
+
 
 def _times(values: Int64Column, s: Stream, what: str, path: Path) -> np.ndarray:
     """Times as int64 ns; a time past 2**63 ns (year 2262: a container's uint64 log time gone bad) is refused."""

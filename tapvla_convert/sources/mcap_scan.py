@@ -17,9 +17,10 @@ import heapq
 import io
 import struct
 import zlib
+from array import array
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import BinaryIO, NamedTuple
+from typing import BinaryIO, NamedTuple, overload
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -53,6 +54,63 @@ class Span(NamedTuple):
     chunk: bool
     #: The channel ids of the messages in it; ``None``: not known (every read opens the span).
     channels: frozenset[int] | None = None
+
+
+class SpanTable(Sequence[Span]):
+    """Spans in four int columns, a flag and a channel-set number each: a 10-minute recording has
+    13,000 chunks, as :class:`Span` tuples 3 MB of small objects that live as long as the file is
+    open and pin the heap pages of the summary parsed around them (the library's chunk index
+    objects, 9 MB at open), so the RSS of a whole ingest grew by the recording's chunk count
+    (docs/scaling.md, "Memory against episode length"). A :class:`Span` is made when asked for."""
+
+    def __init__(self, spans: Iterable[Span] = ()) -> None:
+        self._cols = (array("q"), array("q"), array("Q"), array("Q"))  # offset, end, start_ns, end_ns
+        self._chunk = bytearray()
+        self._set = array("i")  # index into _sets; -1: channels not known
+        self._sets: list[frozenset[int]] = []
+        self._number: dict[frozenset[int], int] = {}
+        #: Per span: 1 once its chunk's CRC matched (a second pass over the open file skips the check).
+        self.verified = bytearray()
+        for span in spans:
+            self.append(span)
+
+    def append(self, span: Span) -> None:
+        for col, v in zip(self._cols, span[:4]):
+            col.append(v)
+        self._chunk.append(span.chunk)
+        self.verified.append(0)
+        if span.channels is None:
+            self._set.append(-1)
+        else:
+            k = self._number.get(span.channels)
+            if k is None:
+                k = self._number[span.channels] = len(self._sets)
+                self._sets.append(span.channels)
+            self._set.append(k)
+
+    def __len__(self) -> int:
+        return len(self._chunk)
+
+    @overload
+    def __getitem__(self, i: int) -> Span: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[Span]: ...
+    def __getitem__(self, i: int | slice) -> Span | list[Span]:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        k = self._set[i]
+        offset, end, start_ns, end_ns = (col[i] for col in self._cols)
+        return Span(offset, end, start_ns, end_ns, bool(self._chunk[i]), None if k < 0 else self._sets[k])
+
+    def __iter__(self) -> Iterator[Span]:
+        return (self[i] for i in range(len(self)))
+
+    def may_hold(self, channels: set[int]) -> list[int]:
+        """Numbers of the spans that may hold a message of ``channels``, by (first log time, offset)."""
+        hits = [k < 0 or not self._sets[k].isdisjoint(channels) for k in range(len(self._sets))]
+        start, offset = self._cols[2], self._cols[0]
+        picked = [i for i, k in enumerate(self._set) if k < 0 or hits[k]]
+        return sorted(picked, key=lambda i: (start[i], offset[i]))
 
 
 def shared(cache: dict[frozenset[int], frozenset[int]], ids: Iterable[int]) -> frozenset[int]:
@@ -167,7 +225,7 @@ class Scan:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
-    spans: list[Span] = field(default_factory=list)
+    spans: SpanTable = field(default_factory=SpanTable)
     #: (count, first, last) log time per channel
     times: dict[int, list[int]] = field(default_factory=dict)
     #: End of the last record read whole: where the damage starts (the file size if none).
@@ -285,9 +343,9 @@ def _register(out: Scan, record: object) -> None:
         out.channels.setdefault(record.id, record)
 
 
-def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int], verified: set[int] | None = None) -> list[Message]:
-    """The messages of ``channels`` in one span, in file order. ``verified``: offsets of chunks whose
-    CRC already matched in this open file (a second pass need not check it again); updated."""
+def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int], check: bool = True) -> list[Message]:
+    """The messages of ``channels`` in one span, in file order. ``check``: compare a chunk's CRC (``False``
+    for a chunk whose CRC already matched in this open file: a second pass need not check it again)."""
     data = read_at(f, size, span.offset, span.end - span.offset)
     out: list[Message] = []
     if span.chunk:
@@ -298,12 +356,9 @@ def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int], verifi
         _, opcode, body = found[0]
         if opcode != Opcode.CHUNK:
             raise McapDamage(span.offset, f"expected a chunk record, found {_name(opcode)}")
-        check = verified is None or span.offset not in verified
         for _, op, rec in chunk_records(body, span.offset, check):
             if op == Opcode.MESSAGE and len(rec) >= 2 and struct.unpack_from("<H", rec, 0)[0] in channels:
                 out.append(parse_message(rec, span.offset))
-        if verified is not None:
-            verified.add(span.offset)
         return out
     for off, op, rec in records(data, span.offset):
         if op == Opcode.MESSAGE and len(rec) >= 2 and struct.unpack_from("<H", rec, 0)[0] in channels:
@@ -311,22 +366,32 @@ def span_messages(f: BinaryIO, size: int, span: Span, channels: set[int], verifi
     return out
 
 
-def merged(f: BinaryIO, size: int, spans: Sequence[Span], channels: set[int],
-           verified: set[int] | None = None) -> Iterator[tuple[Span, Message]]:
+def merged(f: BinaryIO, size: int, spans: SpanTable, channels: set[int]) -> Iterator[tuple[Span, Message]]:
     """Messages of ``channels`` over all spans in log-time order (ties: file order).
 
     A span known to hold none of ``channels`` is never read. The others are opened only when no
     message still queued is earlier than their first one, so at most the spans that overlap in
-    time are held decoded at once.
+    time are held decoded at once; and a span joins the queue only then (the queue is not the
+    whole file's spans). A chunk's CRC is checked the first time it is read from ``spans``.
     """
-    queue: list[tuple[int, int, int, object]] = [
-        (s.start_ns, s.offset, -1, s) for s in spans if s.channels is None or not s.channels.isdisjoint(channels)
-    ]
-    heapq.heapify(queue)
-    while queue:
+    todo = spans.may_hold(channels)
+    nxt = 0  # the next of ``todo`` not queued yet
+    queue: list[tuple[int, int, int, object]] = []  # (time, offset, -1, span number) or (time, offset, i, (span, message))
+    while queue or nxt < len(todo):
+        # Queue every span that sorts before the queue's head: the order is that of one heap of them all.
+        while nxt < len(todo):
+            s = spans[todo[nxt]]
+            if queue and (s.start_ns, s.offset, -1) > queue[0][:3]:
+                break
+            heapq.heappush(queue, (s.start_ns, s.offset, -1, todo[nxt]))
+            nxt += 1
         _, offset, index, item = heapq.heappop(queue)
-        if isinstance(item, Span):
-            for i, m in enumerate(span_messages(f, size, item, channels, verified)):
-                heapq.heappush(queue, (m.log_time, offset, i, (item, m)))
+        if index < 0:
+            assert isinstance(item, int)
+            span = spans[item]
+            for i, m in enumerate(span_messages(f, size, span, channels, not spans.verified[item])):
+                heapq.heappush(queue, (m.log_time, offset, i, (span, m)))
+            if span.chunk:
+                spans.verified[item] = 1
         else:
             yield item  # type: ignore[misc]

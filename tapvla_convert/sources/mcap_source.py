@@ -67,6 +67,7 @@ from tapvla_convert.sources.mcap_scan import (
     McapDamage,
     Scan,
     Span,
+    SpanTable,
     merged,
     parse_record,
     read_at,
@@ -110,9 +111,8 @@ class McapRecording(RecordingBase):
         self._channels: dict[int, Channel] = {}
         self._schemas: dict[int, Schema] = {}
         self._range: tuple[int | None, int | None] = (None, None)
-        self._spans: list[Span] = []
+        self._spans = SpanTable()
         self._found: Scan | None = None
-        self._verified: set[int] = set()  # chunks whose CRC matched once: a second pass skips the check
         self.summary: Summary | None = None
         # (offset, length) of each chunk's message index records, from the summary's chunk index
         # (kept as two int arrays: the library's ChunkIndex objects cost ~700 bytes a chunk).
@@ -188,7 +188,7 @@ class McapRecording(RecordingBase):
         elif self.summary is not None and self.summary.chunk_indexes:
             self.notes.append("the summary's chunk index does not match the file; the file was read from its start")
 
-    def _index_spans(self, listed: bool) -> list[Span] | None:
+    def _index_spans(self, listed: bool) -> SpanTable | None:
         """Spans from the summary's chunk indexes, if there are any and they fit the file.
 
         Each span's channels are those its chunk has message indexes for, when every chunk lists
@@ -199,7 +199,7 @@ class McapRecording(RecordingBase):
         if s is None or not s.chunk_indexes:
             return None
         sets: dict[frozenset[int], frozenset[int]] = {}
-        spans = []
+        spans = SpanTable()
         for c in s.chunk_indexes:
             end = c.chunk_start_offset + c.chunk_length
             if c.chunk_start_offset < len(MCAP_MAGIC) or end > self._size or c.chunk_length > MAX_CHUNK_BYTES + 4096:
@@ -416,7 +416,7 @@ class McapRecording(RecordingBase):
         wanted = set(topics)
         ids = {cid for cid, c in self._channels.items() if c.topic in wanted}
         try:
-            for _, message in merged(self._stream, self._size, self._spans, ids, self._verified):
+            for _, message in merged(self._stream, self._size, self._spans, ids):
                 channel = self._channels.get(message.channel_id)
                 if channel is not None:
                     yield channel, message
