@@ -1,6 +1,7 @@
 """Memory against episode length: the peak RSS of every stage for one episode of 0.5 to 10 minutes.
 
-Run as ``python bench/bench_memory.py [--lengths 38 150 300 600] [--data DIR]``.
+Run as ``python bench/bench_memory.py [--lengths 38 150 300 600] [--data DIR] [--stages ingest ...]``
+(``--stages``: only those stages, each with the ones it reads from; ``--stages ingest`` measures ingest alone).
 For each length (seconds) it records one single-episode recording of the paper rig (three
 cameras, two GelSight, 10 fps; the medicine task done again and again in one episode,
 ``synthesize(rounds=...)``, each round about 12.8 s; recording is not timed), then runs every
