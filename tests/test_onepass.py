@@ -179,7 +179,7 @@ def test_ingest_spills_its_per_message_columns_to_the_same_bytes(synth_recording
         assert r.passes == 1
         if block == 16:
             # Two runs (one pass, two passes), each: the image streams' and joints' stamps and log times, the joints' rows, each gel's
-            # pooled shear and each image stream's picks; none of the gripper's (the guess reads them).
+            # pooled shear and each image stream's picks; none of the grasp stream's (the guess reads them).
             assert len(made) >= 2 * (2 * 6 + 1 + 2) and all(d is not None for d in made)
         else:
             assert not made

@@ -201,5 +201,5 @@ class ShearTrack:
             raise RecordingError(f"{n - self.next} tactile frames got no image")
         times = np.array([self.time_of(r) for r in range(n)], dtype=np.int64)
         base = np.searchsorted(times, self.base_ts.slice(0, n)).tolist()
-        pooled = self.pooled.rows(0, n) if n else np.zeros(0, np.float32)
+        pooled = self.pooled.rows(0, n)
         return pooled.reshape(n, self.est.rows, self.est.cols, 2), self.resets[:n], base

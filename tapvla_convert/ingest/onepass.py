@@ -32,7 +32,7 @@ from tapvla_convert.errors import TapvlaError
 from tapvla_convert.sources.base import Message
 from tapvla_convert.ingest.plan import Plan
 from tapvla_convert.ingest.results import Timings
-from tapvla_convert.ingest.streams import Series, Stream
+from tapvla_convert.ingest.streams import Series, Stream, grasp_stream_name
 from tapvla_convert.ingest.sync import select, take_at
 from tapvla_convert.tactile import ShearEstimator
 from tapvla_convert.util.columns import Int64Column
@@ -85,12 +85,11 @@ class OnePass:
         hold = max(4, cfg.fps)  # frames the episode may still lose at its end (the streams stop at different times)
         self.outs = {name: ImageOut(paths[name], None, hold) for name in self.deciders}
         self.sizes: dict[str, tuple[tuple[int, int], int]] = {}
-        rule = cfg.gripper.grasped
-        self.grasp_name = f"gripper.{rule.source}"
+        self.grasp_name = grasp_stream_name(cfg)
         self.grasp_src = cfg.gripper.grasp_stream
         self.guessed = bytearray()  # per frame: its guessed grasp state, 0 / 1, or _UNKNOWN
         self.final: np.ndarray | None = None  # the plan's grasp states, once made
-        self.tracks = {t.name: ShearTrack(ShearEstimator.from_config(t, cfg.gripper), self.time_of, self.grasped, None, spill)
+        self.tracks = {t.name: ShearTrack(ShearEstimator.from_config(t, cfg.gripper), self.time_of, self.grasped, spill=spill)
                        for t in cfg.tactile}
         self.spent = {"decode": 0.0, "flow": 0.0, "write": 0.0}
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from tapvla_convert.config import RigConfig
 from tapvla_convert.errors import RecordingError
-from tapvla_convert.ingest.streams import Series, Stream, ordered_stream, streams_of
+from tapvla_convert.ingest.streams import Series, Stream, grasp_stream_name, ordered_stream, streams_of
 from tapvla_convert.ingest.sync import Ordered, Selection, common_span, frame_grid, select, take_at
 from tapvla_convert.tactile.settle import MAX_WINDOW_S, change_frames, width_steady_time
 
@@ -194,7 +194,7 @@ def _width_settle_warning(cfg: RigConfig, plan: Plan, seg: np.ndarray, grasped: 
 
 def grasped_states(cfg: RigConfig, plan: Plan) -> np.ndarray:
     rule = cfg.gripper.grasped
-    return rule.grasped(plan.values[f"gripper.{rule.source}"])
+    return rule.grasped(plan.values[grasp_stream_name(cfg)])
 
 
 def image_stamps_of(plan: Plan, image_streams: list[Stream]) -> dict[str, np.ndarray]:

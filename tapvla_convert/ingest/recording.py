@@ -33,7 +33,7 @@ from tapvla_convert.ingest.frames_table import frames_table
 from tapvla_convert.ingest.onepass import OnePass
 from tapvla_convert.ingest.plan import Plan, episode_id, episode_warnings, grasped_states, image_stamps_of, make_plan
 from tapvla_convert.ingest.results import EpisodeResult, IngestOptions, RecordingResult, Timings
-from tapvla_convert.ingest.streams import Series, Stream, check_topics, joint_values, message_stamp, scalar_value, streams_of
+from tapvla_convert.ingest.streams import Series, Stream, check_topics, grasp_stream_name, joint_values, message_stamp, scalar_value, streams_of
 from tapvla_convert.sources import open_recording
 from tapvla_convert.sources.base import Recording, Stamp
 from tapvla_convert.sources.file_state import FileState, check_unchanged, file_state, still_recording_hint
@@ -93,9 +93,10 @@ def _run(path: Path, cfg: RigConfig, ws: Workspace, recording_id: str, key: dict
         check_topics(path, rec.topics(), cfg)
         metadata = rec.metadata()
         task = cfg.task.task_for(path, metadata)
-        # The gripper's columns stay in memory: the single pass reads them back as it goes (the grasp
-        # guess). The others are read back once the plan is made: their older values wait on disk.
-        series = {s.name: Series() if s.name.startswith("gripper.") else Series.spilled(ws.root) for s in streams}
+        # The grasp stream's columns stay in memory: the single pass reads them back as it goes (the
+        # grasp guess). The others are read back once the plan is made: their older values wait on disk.
+        grasp = grasp_stream_name(cfg)
+        series = {s.name: Series() if s.name == grasp else Series.spilled(ws.root) for s in streams}
         one = None
         if single_pass and OnePass.eligible(cfg, streams):
             one = OnePass(cfg, streams, series, {s.name: _image_path(ws, recording_id, s.name) for s in streams if s.image}, path,
@@ -169,7 +170,7 @@ def _first_pass(rec: Recording, cfg: RigConfig, streams: list[Stream], series: d
             if not todo:
                 break
     # One pass: the small streams decoded, the image streams only for their header stamps.
-    grasp = f"gripper.{cfg.gripper.grasped.source}"
+    grasp = grasp_stream_name(cfg)
     for m in rec.scan(small, image_topics):
         if isinstance(m, Stamp):
             for s in by_topic[m.topic]:

@@ -40,6 +40,11 @@ def streams_of(cfg: RigConfig) -> list[Stream]:
     return out
 
 
+def grasp_stream_name(cfg: RigConfig) -> str:
+    """The name of the stream the grasp state is read from (``gripper.grasped.source``)."""
+    return f"gripper.{cfg.gripper.grasped.source}"
+
+
 def check_topics(path: Path, topics: dict[str, TopicInfo], cfg: RigConfig) -> None:
     """Fail before any work when the recording lacks a topic the config names, or has it with another type."""
     wanted: dict[str, tuple[str, str]] = {s.source.topic: (s.name, s.source.ros2_type) for s in streams_of(cfg)}

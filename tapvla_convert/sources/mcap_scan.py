@@ -374,17 +374,16 @@ def merged(f: BinaryIO, size: int, spans: SpanTable, channels: set[int]) -> Iter
     time are held decoded at once; and a span joins the queue only then (the queue is not the
     whole file's spans). A chunk's CRC is checked the first time it is read from ``spans``.
     """
-    todo = spans.may_hold(channels)
-    nxt = 0  # the next of ``todo`` not queued yet
+    todo = iter(spans.may_hold(channels))
+    nxt = next(todo, None)  # the first span not queued yet, and its key
+    key = None if nxt is None else (spans[nxt].start_ns, spans[nxt].offset, -1)
     queue: list[tuple[int, int, int, object]] = []  # (time, offset, -1, span number) or (time, offset, i, (span, message))
-    while queue or nxt < len(todo):
+    while queue or nxt is not None:
         # Queue every span that sorts before the queue's head: the order is that of one heap of them all.
-        while nxt < len(todo):
-            s = spans[todo[nxt]]
-            if queue and (s.start_ns, s.offset, -1) > queue[0][:3]:
-                break
-            heapq.heappush(queue, (s.start_ns, s.offset, -1, todo[nxt]))
-            nxt += 1
+        while key is not None and (not queue or key <= queue[0][:3]):
+            heapq.heappush(queue, (*key, nxt))
+            nxt = next(todo, None)
+            key = None if nxt is None else (spans[nxt].start_ns, spans[nxt].offset, -1)
         _, offset, index, item = heapq.heappop(queue)
         if index < 0:
             assert isinstance(item, int)

@@ -55,9 +55,8 @@ class _Store:
         if self._dir is None or len(self._tail) < self._block:
             return
         if self._file is None:
-            self._file = tempfile.TemporaryFile(dir=self._dir)
+            self._file = tempfile.TemporaryFile(dir=self._dir, buffering=0)  # unbuffered: ``read`` preads its descriptor
         self._file.write(self._tail.tobytes())
-        self._file.flush()
         self._spilled += len(self._tail)
         self._tail = array(self.typecode)
 
